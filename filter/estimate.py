@@ -36,7 +36,7 @@ class Hypothesis:
     cov_t_33: np.ndarray  # (3, 3) weighted covariance of the particle translations, m^2, world axes
     weight: float  # sum of the normalised weights of its particles
     n_particles: int
-    rot_std_deg: float  # weighted RMS geodesic angle between its particles and the mean rotation
+    rot_std_deg: float  # weighted RMS angle to the mean rotation (chordal: sqrt(2 (1 - cos)), ~ the geodesic)
 
     @property
     def trans_std_m(self) -> float:
@@ -86,6 +86,9 @@ def _union_find(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
                 break
             parent = pp
 
+
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # distinct entries of a symmetric 3x3
+_PAIR_INDEX = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # (a, b) -> position in _PAIRS
 
 _DENSE_GRID_MAX = 1 << 18  # cells (groups x box) up to which the occupancy grid is a dense array
 
@@ -170,17 +173,25 @@ def cluster_hypotheses(R_N33: np.ndarray, t_N3: np.ndarray, w_N: np.ndarray, *, 
     W = A.sum(axis=1)
     Wd = np.maximum(W, 1e-300)
     centre = w_N @ t_N3
-    t = t_N3 - centre  # moments about the overall mean keep the covariance free of cancellation
-    mu = (A @ t) / Wd[:, None]
-    second = (A @ (t[:, :, None] * t[:, None, :]).reshape(N, 9)).reshape(K, 3, 3) / Wd[:, None, None]
+    # Every per-cluster moment in ONE product: rows of X are t (about the overall mean, which keeps the
+    # covariance free of cancellation), the 6 distinct products t_a t_b, and the 9 entries of R.
+    tT = (t_N3 - centre).T
+    X = np.empty((N, 18))
+    X[:, :3] = tT.T
+    for c, (a, b) in enumerate(_PAIRS):
+        X[:, 3 + c] = tT[a] * tT[b]
+    X[:, 9:] = vecR
+    moments = (A @ X) / Wd[:, None]  # (K, 18) weighted means
+    mu = moments[:, :3]
+    second = moments[:, 3 + _PAIR_INDEX]  # (K, 3, 3) from the 6 distinct products
     cov = second - mu[:, :, None] * mu[:, None, :]
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-    R_mean = project_to_so3((A @ vecR).reshape(-1, 3, 3))
-    # Spread in rotation: weighted mean squared angle to the cluster's mean rotation.
-    tr = (vecR @ R_mean.reshape(K, 9).T)[cols, lab]  # trace(R_mean^T R_i) for each particle's own cluster
-    ang2 = np.zeros(N)
-    ang2[cols] = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) ** 2
-    rot_var = (A @ ang2) / Wd
+    M_mean = moments[:, 9:].reshape(K, 3, 3)  # weighted mean of R: its SVD projection is the chordal mean
+    R_mean = project_to_so3(M_mean)
+    # Spread in rotation without a pass over the particles: the weighted mean of trace(R_mean^T R_i) is
+    # trace(R_mean^T M_mean), and 2 (1 - cos theta) = |R_i - R_mean|_F^2 / 2 ~ theta^2; so the RMS of
+    # sqrt(2 (1 - cos theta)) (the "chordal angle", equal to theta to 1 % below 30 degrees) comes for free.
+    mean_cos = (np.einsum("kij,kij->k", R_mean, M_mean) - 1.0) / 2.0
+    rot_var = np.maximum(2.0 * (1.0 - mean_cos), 0.0)
     counts = np.bincount(lab, minlength=K)
     return [Hypothesis(T_world_cam=make_T(R_mean[k], mu[k] + centre), cov_t_33=cov[k], weight=float(W[k]),
                        n_particles=int(counts[k]), rot_std_deg=float(np.degrees(np.sqrt(rot_var[k]))))

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .se3 import rotation_angle, se3_exp
+from .se3 import rotation_angle, se3_exp_rows
 
 
 @dataclass
@@ -52,10 +52,10 @@ def predict(R_N33: np.ndarray, t_N3: np.ndarray, T_prev_cur: np.ndarray | None, 
     """New (R, t) of every particle after one increment (None: no odometry, pure diffusion)."""
     N = len(R_N33)
     sigma_trans, sigma_rot = noise.sigmas(T_prev_cur)
-    xi = rng.standard_normal((N, 6))
-    xi[:, :3] *= sigma_trans
-    xi[:, 3:] *= sigma_rot
-    R_xi, t_xi = se3_exp(xi)
+    xi = rng.standard_normal((6, N))  # one particle per column: contiguous rows for se3_exp_rows
+    xi[:3] *= sigma_trans
+    xi[3:] *= sigma_rot
+    R_xi, t_xi = se3_exp_rows(xi)
     if T_prev_cur is None:
         return np.matmul(R_N33, R_xi), t_N3 + np.einsum("nij,nj->ni", R_N33, t_xi)
     R_inc, t_inc = T_prev_cur[:3, :3], T_prev_cur[:3, 3]

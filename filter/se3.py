@@ -1,4 +1,4 @@
-"""Vectorised SE(3) helpers on (R, t) arrays; scipy's Rotation does the SO(3) exp/log.
+"""Vectorised SE(3) helpers on (R, t) arrays; the exponential by hand (see se3_exp), scipy's Rotation for the log.
 
 Tangent vectors are ``xi = [rho, phi]`` (translation part first, then the rotation vector), the same
 order as ``sequences/odometry.py``. ``exp`` is the exact SE(3) exponential: rotation ``exp(phi)`` and
@@ -31,32 +31,64 @@ def cross(a_N3: np.ndarray, b_N3: np.ndarray) -> np.ndarray:
     return out
 
 
-def _jacobian_coeffs(theta_N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """a = (1 - cos t) / t^2 and b = (t - sin t) / t^3, with their series near zero."""
+def _exp_coeffs(theta_N: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """cos t, A = sin t / t, B = (1 - cos t) / t^2, C = (t - sin t) / t^3, with series near zero."""
     small = theta_N < _SMALL_ANGLE
     t = np.where(small, 1.0, theta_N)
+    c, s = np.cos(theta_N), np.sin(t)
     t2 = t * t
-    a = (1.0 - np.cos(t)) / t2
-    b = (t - np.sin(t)) / (t2 * t)
+    A = s / t
+    B = (1.0 - c) / t2  # where small, overwritten below
+    C = (t - s) / (t2 * t)
     if small.any():
         s2 = theta_N[small] ** 2
-        a[small] = 0.5 - s2 / 24.0
-        b[small] = 1.0 / 6.0 - s2 / 120.0
-    return a, b
+        A[small] = 1.0 - s2 / 6.0
+        B[small] = 0.5 - s2 / 24.0
+        C[small] = 1.0 / 6.0 - s2 / 120.0
+    return c, A, B, C
 
 
 def se3_exp(xi_N6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """SE(3) exponential of ``xi = [rho, phi]`` (N, 6) or (6,) -> (R (N, 3, 3), t (N, 3)) or unbatched."""
+    """SE(3) exponential of ``xi = [rho, phi]`` (N, 6) or (6,) -> (R (N, 3, 3), t (N, 3)) or unbatched.
+
+    Rodrigues' formula written out per matrix entry, R = cos(t) I + A [phi]x + B phi phi^T, and the left
+    Jacobian applied without forming it, V rho = (1 - C t^2) rho + B (phi x rho) + C (phi . rho) phi. By hand
+    rather than scipy's ``Rotation.from_rotvec`` because that goes through quaternions and the Jacobian then
+    needs its own trigonometry: one pass over sin/cos for both is about half the time at N = 2000 (the motion
+    model calls this for every particle on every frame; see benchmarks/bench_filter.py).
+    """
     xi, single = _as_batch(xi_N6, (6,))
     if xi.ndim != 2 or xi.shape[1] != 6:
         raise ValueError(f"se3_exp: expected shape (N, 6) or (6,), got {np.shape(xi_N6)}")
-    rho, phi = xi[:, :3], xi[:, 3:]
-    R = Rotation.from_rotvec(phi).as_matrix()
-    a, b = _jacobian_coeffs(np.sqrt(np.einsum("ij,ij->i", phi, phi)))
-    # V @ rho = rho + a (phi x rho) + b (phi x (phi x rho)), without forming V.
-    c1 = cross(phi, rho)
-    t = rho + a[:, None] * c1 + b[:, None] * cross(phi, c1)
+    R, t = se3_exp_rows(np.ascontiguousarray(xi.T))  # (6, N): contiguous rows for the per-entry arithmetic
     return (R[0], t[0]) if single else (R, t)
+
+
+def se3_exp_rows(xi_6N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`se3_exp` of tangent vectors stored as the COLUMNS of a (6, N) array (rows rho_x .. phi_z)."""
+    r0, r1, r2, x, y, z = xi_6N
+    theta2 = x * x + y * y + z * z
+    c, A, B, C = _exp_coeffs(np.sqrt(theta2))
+    Bx, By, Bz = B * x, B * y, B * z
+    Ax, Ay, Az = A * x, A * y, A * z
+    Bxy, Bxz, Byz = Bx * y, Bx * z, By * z
+    R = np.empty((len(c), 3, 3))
+    R[:, 0, 0] = c + Bx * x
+    R[:, 0, 1] = Bxy - Az
+    R[:, 0, 2] = Bxz + Ay
+    R[:, 1, 0] = Bxy + Az
+    R[:, 1, 1] = c + By * y
+    R[:, 1, 2] = Byz - Ax
+    R[:, 2, 0] = Bxz - Ay
+    R[:, 2, 1] = Byz + Ax
+    R[:, 2, 2] = c + Bz * z
+    k = 1.0 - C * theta2
+    d = C * (x * r0 + y * r1 + z * r2)
+    t = np.empty((len(c), 3))
+    t[:, 0] = k * r0 + (By * r2 - Bz * r1) + d * x
+    t[:, 1] = k * r1 + (Bz * r0 - Bx * r2) + d * y
+    t[:, 2] = k * r2 + (Bx * r1 - By * r0) + d * z
+    return R, t
 
 
 def se3_log(R_N33: np.ndarray, t_N3: np.ndarray) -> np.ndarray:

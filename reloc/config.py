@@ -18,6 +18,7 @@ A YAML file overrides either preset: ``{model: {...}, train: {...}}`` with the f
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -82,6 +83,12 @@ class TrainConfig:
     iters: int = 30_000  # optimisation steps (the paper does not state its count)
     batch_size: int = 16  # images per step per process
     lr: float = 1e-4  # AdamW learning rate
+    # "constant" (the paper states no schedule) or "cosine": lr * (min_ratio + (1 - min_ratio) * (1 + cos(pi
+    # * step / iters)) / 2), after a linear warm-up of lr_warmup_iters. A function of the step alone, so
+    # --resume continues the same curve (as long as --iters is unchanged).
+    lr_schedule: str = "constant"
+    lr_min_ratio: float = 0.02
+    lr_warmup_iters: int = 0
     weight_decay: float = 1e-3  # decoupled weight decay (AdamW)
     beta: float = 0.3  # weight of KL(q(z|y) || N(0, I)) after warm-up
     beta_warmup_start: int = 1000  # beta is 0 before this iteration ...
@@ -123,6 +130,16 @@ class TrainConfig:
             return self.beta
         return self.beta * min(1.0, (step - start) / length)
 
+    def lr_at(self, step: int) -> float:
+        """Learning rate of iteration ``step`` (0-based) under ``lr_schedule``."""
+        factor = 1.0
+        if self.lr_schedule == "cosine":
+            progress = min(1.0, step / max(1, self.iters))
+            factor = self.lr_min_ratio + (1.0 - self.lr_min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+        if step < self.lr_warmup_iters:
+            factor *= (step + 1) / self.lr_warmup_iters
+        return self.lr * factor
+
     def validate(self, where: str = "train config") -> None:
         for name in ("iters", "batch_size", "latent_samples", "val_size", "val_samples", "ckpt_every",
                      "log_every", "schedule_reference_iters"):
@@ -131,6 +148,12 @@ class TrainConfig:
         for name in ("lr", "beta", "lambda_r", "lambda_t"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{where} [{name}]: expected a positive number, got {getattr(self, name)!r}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise InputError(f"{where} [lr_schedule]: expected constant or cosine, got {self.lr_schedule!r}")
+        if not 0 <= self.lr_min_ratio <= 1:
+            raise InputError(f"{where} [lr_min_ratio]: expected a fraction in [0, 1], got {self.lr_min_ratio!r}")
+        if self.lr_warmup_iters < 0:
+            raise InputError(f"{where} [lr_warmup_iters]: expected >= 0, got {self.lr_warmup_iters!r}")
         if self.backbone_precision not in ("fp32", "bf16", "auto"):
             raise InputError(f"{where} [backbone_precision]: expected fp32, bf16 or auto, got "
                              f"{self.backbone_precision!r}")

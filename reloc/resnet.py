@@ -73,6 +73,23 @@ class ResNet(nn.Module):
         return self.layer4(self.layer3(self.layer2(self.layer1(x))))
 
 
+def fold_batchnorm(resnet: ResNet) -> ResNet:
+    """Fold every BatchNorm of an eval-mode ResNet into the convolution before it, in place.
+
+    Inference only (the running statistics are baked into the weights); torch's ``fuse_conv_bn_eval`` does
+    the algebra. Saves one memory-bound pass per convolution (measured in benchmarks/bench_sampling.py).
+    """
+    fuse = torch.nn.utils.fusion.fuse_conv_bn_eval
+    resnet.conv1, resnet.bn1 = fuse(resnet.conv1, resnet.bn1), nn.Identity()
+    for block in resnet.modules():
+        if isinstance(block, BasicBlock):
+            block.conv1, block.bn1 = fuse(block.conv1, block.bn1), nn.Identity()
+            block.conv2, block.bn2 = fuse(block.conv2, block.bn2), nn.Identity()
+            if block.downsample is not None:
+                block.downsample = nn.Sequential(fuse(block.downsample[0], block.downsample[1]), nn.Identity())
+    return resnet
+
+
 def feature_map_size(image_size: int) -> int:
     """Side of the last feature map: conv1, maxpool and three strided stages each halve it, rounding up."""
     s = image_size

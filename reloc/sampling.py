@@ -1,8 +1,9 @@
 """Drawing pose samples from a trained posterior, fast.
 
 :func:`sample` computes the image features once per image and decodes all ``n`` latents in one batched
-pass. Inference runs under ``torch.inference_mode`` with channels_last tensors. With ``precision="bf16"``
-the backbone runs on a bf16 copy of its weights (about 1.6-2x faster on CPUs with AVX-512 BF16 / AMX; a
+pass. Inference runs under ``torch.inference_mode`` with channels_last tensors, on a copy of the backbone
+whose BatchNorm layers are folded into the convolutions. With ``precision="bf16"`` that copy holds bf16
+weights (about 1.6-2x faster on CPUs with AVX-512 BF16 / AMX; a
 copy beats autocast, which re-casts every weight on every call); the small decoder MLP stays fp32 so
 translations keep their precision. ``"auto"`` picks bf16 only where the hardware does bf16 natively *and*
 the checkpoint records that bf16 matched fp32 recall within 0.01 on its validation set (the trainer
@@ -22,8 +23,9 @@ from .data import images_to_batch, to_float
 from .device import bf16_is_fast
 from .errors import InputError
 from .model import PosePosterior
+from .resnet import fold_batchnorm
 
-_bf16_copies: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_inference_copies: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def resolve_precision(precision: str, model: PosePosterior) -> str:
@@ -37,14 +39,19 @@ def resolve_precision(precision: str, model: PosePosterior) -> str:
     return "bf16" if validated and bf16_is_fast(device) else "fp32"
 
 
-def _bf16_features(model: PosePosterior) -> torch.nn.Module:
-    """A bf16 copy of the feature extractor, rebuilt whenever the model's weights have changed."""
-    version = tuple(p._version for p in model.features.parameters())
-    cached = _bf16_copies.get(model)
+def _inference_features(model: PosePosterior, dtype: torch.dtype) -> torch.nn.Module:
+    """An inference copy of the feature extractor in ``dtype``, BatchNorm folded into the convolutions.
+
+    Rebuilt whenever the model's weights or BatchNorm statistics have changed (their version counters).
+    """
+    version = tuple(t._version for t in [*model.features.parameters(), *model.features.buffers()])
+    copies = _inference_copies.setdefault(model, {})
+    cached = copies.get(dtype)
     if cached is None or cached[0] != version:
-        features = copy.deepcopy(model.features).eval().to(torch.bfloat16, memory_format=torch.channels_last)
-        cached = (version, features)
-        _bf16_copies[model] = cached
+        features = copy.deepcopy(model.features).eval()
+        fold_batchnorm(features.resnet)
+        features = features.to(dtype, memory_format=torch.channels_last)
+        cached = copies[dtype] = (version, features)
     return cached[1]
 
 
@@ -73,9 +80,9 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
     model.eval()
     x = x.contiguous(memory_format=torch.channels_last)
     if resolve_precision(precision, model) == "bf16":
-        feats = _bf16_features(model)(x.to(torch.bfloat16)).float()
+        feats = _inference_features(model, torch.bfloat16)(x.to(torch.bfloat16)).float()
     else:
-        feats = model.features(x)
+        feats = _inference_features(model, torch.float32)(x)
     R, t_n = model.sample_from_features(feats, n, generator)
     return R, model.denormalize_t(t_n)
 

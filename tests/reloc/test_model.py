@@ -14,7 +14,7 @@ from reloc.model import (
     matrix_to_rotation_6d,
     rotation_6d_to_matrix,
 )
-from reloc.resnet import ResNet, feature_map_size, load_torchvision_weights
+from reloc.resnet import ResNet, feature_map_size, fold_batchnorm, load_torchvision_weights
 from reloc.sampling import sample
 
 torch.set_num_threads(1)  # tiny models: one thread beats two on a shared 2-core machine
@@ -157,6 +157,36 @@ def test_torchvision_style_weights_load_by_name(tmp_path):
     with pytest.raises(CheckpointError, match="shape"):
         torch.save(dict(ResNet("resnet18", 16).state_dict()), path)
         load_torchvision_weights(ResNet("resnet18", 8), path)
+
+
+def test_folding_batchnorm_keeps_the_features():
+    net = ResNet("resnet18", base_width=8)
+    with torch.no_grad():  # non-trivial running statistics and affine parameters
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5), m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5), m.bias.uniform_(-0.2, 0.2)
+    net.eval()
+    x = torch.rand(2, 3, 64, 64)
+    ref = net(x)
+    folded = fold_batchnorm(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert torch.allclose(folded(x), ref, atol=1e-4, rtol=1e-4)
+
+
+def test_samples_do_not_depend_on_the_inference_copy():
+    model = tiny_model().eval()
+    images = np.random.default_rng(0).integers(0, 255, (2, 16, 16, 3), dtype=np.uint8)
+    R1, t1 = sample(model, images, 50, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():  # change the weights: the cached folded copy must be rebuilt
+        model.features.resnet.conv1.weight.mul_(1.5)
+    R2, t2 = sample(model, images, 50, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():  # the model itself, no inference copy
+        x = torch.tensor(images).permute(0, 3, 1, 2).float() / 255
+        direct = model.sample_from_features(model.features(x), 50, torch.Generator().manual_seed(3))
+    assert not np.allclose(t1, t2)
+    np.testing.assert_allclose(R2, direct[0].double().numpy(), atol=1e-4)
+    np.testing.assert_allclose(t2, model.denormalize_t(direct[1]).double().numpy(), atol=1e-4)
 
 
 def test_invalid_model_config_is_named():

@@ -28,6 +28,19 @@ def test_beta_schedule_paper_and_scaled():
     assert [short.beta_at(s) for s in (199, 200, 600, 1000, 1999)] == pytest.approx([0, 0, 0.15, 0.3, 0.3])
 
 
+def test_lr_schedules():
+    assert TrainConfig(lr=1e-3).lr_at(0) == TrainConfig(lr=1e-3).lr_at(9999) == 1e-3  # the paper: constant
+    cos = TrainConfig(iters=1000, lr=1e-3, lr_schedule="cosine", lr_min_ratio=0.1, lr_warmup_iters=10)
+    assert cos.lr_at(0) == pytest.approx(1e-4, rel=1e-3)  # warm-up: 1/10 of the cosine value at step 0
+    assert cos.lr_at(9) == pytest.approx(1e-3, rel=1e-3)
+    assert cos.lr_at(500) == pytest.approx(0.55e-3)  # half-way: the mean of lr and min_ratio * lr
+    assert cos.lr_at(1000) == pytest.approx(1e-4)
+    lrs = [cos.lr_at(s) for s in range(10, 1001, 10)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
+    with pytest.raises(InputError, match="lr_schedule"):
+        TrainConfig(lr_schedule="step").validate()
+
+
 def test_augment_is_seeded_bounded_and_changes_images():
     x = torch.rand(4, 3, 16, 16)
     cfg = AugmentConfig(blur_prob=1.0)
@@ -58,6 +71,13 @@ def test_resume_continues_the_same_trajectory(tmp_path):
     assert [r["loss"] for r in resumed.history["loss"]] == losses  # ... and resuming retraces it exactly
     a, b = whole.model.state_dict(), resumed.model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_training_follows_the_cosine_schedule(tmp_path):
+    cfg = tiny_train_cfg(lr_schedule="cosine", lr_warmup_iters=2)
+    run = train([COLORS], tmp_path / "run.pt", TINY, cfg, device="cpu")
+    assert [r["lr"] for r in run.history["loss"]] == [cfg.lr_at(s) for s in range(6)]
+    assert len({r["lr"] for r in run.history["loss"]}) == 6
 
 
 def test_outputs_are_protected(tmp_path):
