@@ -6,11 +6,13 @@
 Every (scene, method) pair is trained with ``reloc.train.train`` from the same preset (model and training
 config, batch size, seed) for the same number of iterations: ``--iters``, or with ``--minutes`` as many as the
 slowest pair does in that many minutes (each pair's seconds per iteration are measured first by two short
-runs, 5 and 15 iterations, so that start-up is not counted). Validation during training is off (the budget
-goes to training). Each model is then evaluated with ``reloc.evaluate.evaluate`` on the scene's held-out views
-(``synthetic:NAME?n=200&seed=1000``: poses the training stream never draws as such, each with its true modes)
-with 1000 samples per view, fp32: recall at 0.1 m/10 deg, 0.2 m/15 deg, 0.3 m/20 deg with gamma = 0.05 on
-the ceiling (the paper's value for its ceiling scene) and 0.1 on colors, and mode coverage and precision.
+runs, 10 and 40 iterations, so that start-up is not counted). On a shared machine the calibration is at the
+mercy of other processes (one such run gave 669 iterations where 2500 fit): prefer ``--iters``. Validation
+during training is off (the budget goes to training). Each model is then evaluated with
+``reloc.evaluate.evaluate`` on the scene's held-out views (``synthetic:NAME?n=200&seed=1000``: poses the
+training stream never draws as such, each with its true modes) with 1000 samples per view, fp32: recall at
+0.1 m/10 deg, 0.2 m/15 deg, 0.3 m/20 deg with gamma = 0.05 on the ceiling (the paper's value for its ceiling
+scene) and 0.1 on colors, and mode coverage and precision.
 
 Writes ``OUT/SCENE-METHOD.pt`` (checkpoints; a rerun with the same budget reuses them, anything else needs
 ``--overwrite``) and ``OUT/accuracy.json`` (updated after every pair), and prints the table. The machine is
@@ -41,7 +43,7 @@ from reloc.train import train
 from sequences.atomic import atomic_output
 
 GAMMA = {"ceiling": 0.05, "colors": 0.1}  # the paper's gamma for its ceiling scene; 0.1 elsewhere
-CALIBRATION_ITERS = (5, 15)
+CALIBRATION_ITERS = (10, 40)
 
 
 def seconds_per_iter(spec: str, method: str, model_cfg, train_cfg, device: str) -> float:
@@ -53,7 +55,9 @@ def seconds_per_iter(spec: str, method: str, model_cfg, train_cfg, device: str) 
             train([spec], Path(tmp) / f"{iters}.pt", model_cfg, dataclasses.replace(train_cfg, iters=iters),
                   method=method, device=device)
             times.append(time.perf_counter() - start)
-    return max(times[1] - times[0], 1e-6) / (CALIBRATION_ITERS[1] - CALIBRATION_ITERS[0])
+    diff = (times[1] - times[0]) / (CALIBRATION_ITERS[1] - CALIBRATION_ITERS[0])
+    # Contention can make the short run the slower one; the long run's mean then bounds the cost from above.
+    return diff if diff > 0 else times[1] / CALIBRATION_ITERS[1]
 
 
 def reusable(path: Path, method: str, model_cfg, train_cfg) -> bool:
