@@ -296,14 +296,22 @@ class CeilingScene(SyntheticScene):
         d = np.linalg.norm(self._lm_xy - centre, axis=1)
         return bool(np.any(d < self.footprint_m + self._lm_r))
 
+    def _landmark_alpha(self, T_world_cam: np.ndarray) -> np.ndarray | None:
+        if not self._maybe_sees_landmark(T_world_cam):
+            return None
+        n = self.config.image_size
+        return cv2.warpPerspective(self._lm_alpha, self._homography(T_world_cam, self._lm_origin), (n, n),
+                                   flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
     def sees_landmark(self, T_world_cam: np.ndarray) -> bool:
         """True when at least one landmark pixel is in the image (exactly as render composites it)."""
-        if not self._maybe_sees_landmark(T_world_cam):
-            return False
-        n = self.config.image_size
-        a = cv2.warpPerspective(self._lm_alpha, self._homography(T_world_cam, self._lm_origin), (n, n),
-                                flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return bool(a.any())
+        a = self._landmark_alpha(T_world_cam)
+        return a is not None and bool(a.any())
+
+    def landmark_fraction(self, T_world_cam: np.ndarray) -> float:
+        """Fraction of the image's pixels that show some landmark (0 when none is in view)."""
+        a = self._landmark_alpha(T_world_cam)
+        return 0.0 if a is None else float(np.count_nonzero(a)) / a.size
 
     # ---- ground truth --------------------------------------------------------------------------------------
     def symmetric_copies(self, T_world_cam: np.ndarray) -> np.ndarray:
