@@ -1,5 +1,6 @@
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -74,6 +75,21 @@ def test_landmark_views_are_unimodal_and_distinct(ceiling):
             if np.abs(Tc - T).max() > 1e-6:
                 assert _maxdiff(ceiling.render(Tc), img) > 0
     assert seen >= 20
+
+
+def test_landmark_fraction_counts_the_landmark_pixels(ceiling):
+    fractions = []
+    for T in ceiling.sample_poses(60, np.random.default_rng(4)):
+        f = ceiling.landmark_fraction(T)
+        assert (f > 0) == ceiling.sees_landmark(T)
+        if f > 0:  # the landmark layer is the only difference between the render and the bare ceiling
+            bare = cv2.warpPerspective(ceiling._bg, ceiling._homography(ceiling.canonical_pose(T),
+                                       (ceiling._bg_origin_m, ceiling._bg_origin_m)), (128, 128),
+                                       flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            changed = np.count_nonzero(np.abs(ceiling.render(T).astype(int) - bare).max(axis=2)) / 128 ** 2
+            assert changed <= f + 1e-9
+            fractions.append(f)
+    assert len(fractions) >= 20 and max(fractions) < 0.1
 
 
 def test_modes_lie_in_room_and_are_valid_rotations(ceiling):
