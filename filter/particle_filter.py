@@ -119,6 +119,14 @@ class FilterConfig:
     hypothesis_min_weight: float = 0.02  # hypotheses lighter than this are not reported / counted
     converged_weight: float = 0.8  # converged: top hypothesis weight >= this ...
     converged_trans_std_m: float = 0.3  # ... and its translation std (largest axis) < this
+    # Continuity of the reported estimate: the hypothesis that continues the previous estimate (moved by the
+    # odometry; within persistence_gate_m / persistence_gate_deg) stays the estimate while its weight is at
+    # least ``estimate_persistence`` times the heaviest one's; 0 reports the heaviest hypothesis every frame.
+    # Without it, two hypotheses of similar weight (a learned posterior missing the true mode for a few
+    # frames, Augmented MCL injecting at its wrong modes) make the estimate jump between them.
+    estimate_persistence: float = 0.5
+    persistence_gate_m: float = 0.5
+    persistence_gate_deg: float = 30.0
 
     def __post_init__(self):
         if isinstance(self.motion, dict):  # e.g. a config read from YAML / JSON
@@ -134,7 +142,7 @@ class FilterConfig:
         if self.blas_threads is not None and not (isinstance(self.blas_threads, int) and self.blas_threads >= 1):
             bad("blas_threads", "None or an integer >= 1")
         for name in ("bandwidth_trans_m", "bandwidth_rot_deg", "cluster_cell_m", "cluster_rot_deg",
-                     "converged_trans_std_m", "rotation_tol"):
+                     "converged_trans_std_m", "rotation_tol", "persistence_gate_m", "persistence_gate_deg"):
             if not getattr(self, name) > 0:
                 bad(name, "a positive number")
         for name in ("alpha_slow", "alpha_fast", "likelihood_power"):
@@ -143,7 +151,7 @@ class FilterConfig:
         if not 0 < self.outlier_weight < 1:
             bad("outlier_weight", "a number in (0, 1)")
         for name in ("constant_injection", "max_injection", "ess_threshold", "hypothesis_min_weight",
-                     "converged_weight", "cluster_min_cell_weight"):
+                     "converged_weight", "cluster_min_cell_weight", "estimate_persistence"):
             if not 0 <= getattr(self, name) <= 1:
                 bad(name, "a number in [0, 1]")
         if self.kde_max_samples is not None and not self.kde_max_samples >= 1:
@@ -185,10 +193,10 @@ class ParticleSet:
 
 @dataclass
 class StepResult:
-    estimate: Hypothesis  # the top hypothesis: pose (T_world_cam), translation covariance, weight
+    estimate: Hypothesis  # the reported hypothesis (the heaviest, or the one continuing the last estimate)
     hypotheses: list[Hypothesis]  # every hypothesis of weight >= hypothesis_min_weight, heaviest first
     n_hypotheses: int  # how many hypotheses reach hypothesis_min_weight
-    converged: bool  # top weight >= converged_weight and its translation std < converged_trans_std_m
+    converged: bool  # estimate weight >= converged_weight and its translation std < converged_trans_std_m
     ess: float  # effective sample size of the posterior weights, before resampling
     w_fast: float | None  # Augmented-MCL running averages of the mean likelihood after this step (None
     w_slow: float | None  # until the first frame with a valid sample)
@@ -260,6 +268,7 @@ class ParticleFilter:
         self._ps: ParticleSet | None = None
         self.w_slow: float | None = None  # Augmented-MCL averages; set by the first measurement
         self.w_fast: float | None = None
+        self._last_estimate: np.ndarray | None = None  # T_world_cam reported by the previous step
 
     # ---- state ---------------------------------------------------------------------------------------------
     @property
@@ -293,6 +302,7 @@ class ParticleFilter:
         R_p, t_p = draw_from_samples(R, t, N, self.rng, *self._spread())
         self._ps = ParticleSet(R_p, t_p, np.full(N, -math.log(N)))
         self.w_slow = self.w_fast = None
+        self._last_estimate = None
 
     def injection_fraction(self) -> float:
         c = self.config
@@ -302,6 +312,23 @@ class ParticleFilter:
         if c.injection == "augmented" and self.w_slow:
             f += max(0.0, 1.0 - self.w_fast / self.w_slow)
         return min(f, c.max_injection)
+
+    def _choose_estimate(self, hyps: list[Hypothesis], T_prev_cur: np.ndarray | None) -> Hypothesis:
+        """The heaviest hypothesis, unless the one continuing the last estimate still weighs enough."""
+        c = self.config
+        best = hyps[0]
+        if self._last_estimate is not None and c.estimate_persistence > 0 and len(hyps) > 1:
+            T_pred = self._last_estimate if T_prev_cur is None else self._last_estimate @ T_prev_cur
+            cos_gate = math.cos(math.radians(c.persistence_gate_deg))
+            for h in hyps:  # heaviest first: the first one inside the gate is the continuing hypothesis
+                T_h = h.T_world_cam
+                near = np.linalg.norm(T_h[:3, 3] - T_pred[:3, 3]) < c.persistence_gate_m
+                if near and (np.trace(T_h[:3, :3].T @ T_pred[:3, :3]) - 1.0) / 2.0 > cos_gate:
+                    if h.weight >= c.estimate_persistence * best.weight:
+                        best = h
+                    break
+        self._last_estimate = best.T_world_cam
+        return best
 
     def step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R=None, proposal_t=None) -> StepResult:
         """One filter update for one frame; see the module docstring for the order of operations.
@@ -360,7 +387,7 @@ class ParticleFilter:
 
         hyps = cluster_hypotheses(R, t, w, cell_m=c.cluster_cell_m, rot_split_deg=c.cluster_rot_deg,
                                   min_weight=c.hypothesis_min_weight, min_cell_weight=c.cluster_min_cell_weight)
-        top = hyps[0]
+        top = self._choose_estimate(hyps, T)
         converged = top.weight >= c.converged_weight and top.trans_std_m < c.converged_trans_std_m
         t4 = clock()
 

@@ -166,3 +166,29 @@ def test_step_restores_the_blas_thread_count():
     pf, rng = _filter(blas_threads=1)
     pf.step(None, *oracle_samples(MODE[None], 50, rng))
     assert openblas_threads() == before
+
+
+def _switch_frame(persistence: float) -> int | None:
+    """First frame whose estimate sits at B, when the evidence drifts slowly from A (first) towards B."""
+    A, B = pose(1.0, 2.0, 0.5), pose(3.0, 0.5, 2.0)
+    rng = np.random.default_rng(5)
+    pf = ParticleFilter(FilterConfig(n_particles=1000, estimate_persistence=persistence, injection="none"))
+    pf.initialize(*oracle_samples(np.stack([A, B]), 400, rng))
+    for i in range(60):
+        share_a = 0.7 if i < 3 else 0.45  # A leads for three frames, then B is a little better supported
+        k = int(round(share_a * 400))
+        Ra, ta = oracle_samples(A[None], k, rng)
+        Rb, tb = oracle_samples(B[None], 400 - k, rng)
+        r = pf.step(np.eye(4), np.concatenate([Ra, Rb]), np.concatenate([ta, tb]))
+        at_b = np.linalg.norm(r.estimate.T_world_cam[:3, 3] - B[:3, 3]) < 0.3
+        if i < 3:
+            assert not at_b
+        elif at_b:
+            return i
+    return None
+
+
+def test_the_estimate_keeps_its_hypothesis_until_another_clearly_outweighs_it():
+    jumpy, persistent = _switch_frame(0.0), _switch_frame(0.5)
+    assert jumpy is not None and persistent is not None  # both end up at B, the better supported mode ...
+    assert persistent >= jumpy + 8  # ... the persistent one only once B weighs twice as much as A (19 vs 32)
