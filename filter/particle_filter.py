@@ -20,8 +20,10 @@ their likelihoods as if they were makes the filter overconfident. In the oracle 
 mode take 0.8 of the weight and others drop below 0.01 by Monte-Carlo drift alone (narrower particle clouds
 score higher every frame, and keep scoring higher); with beta = 0.3 and the floors of ``MotionNoise`` every
 mode kept >= 0.13 over 10 seeds, while a landmark view still gives a wrong mode a factor
-(1/outlier_weight)^beta = 2.5 less weight per frame (converged within 2-3 frames). The same drift is why
-particles are seeded at half a bandwidth from the samples rather than a full one (``seed_spread_scale``).
+(1/outlier_weight)^beta = 1.8 less weight per frame (eps = 0.15; 2.5 with eps = 0.05, which the exact
+posterior of the oracle tests could afford: a learned one misses the true mode for runs of frames).
+The same drift is why particles are seeded at half a bandwidth from the samples rather than a full one
+(``seed_spread_scale``).
 
 Augmented MCL (Thrun, Burgard, Fox, Probabilistic Robotics, table 8.3): w_slow += alpha_slow (L - w_slow),
 w_fast += alpha_fast (L - w_fast), inject a fraction max(0, 1 - w_fast / w_slow) (plus
@@ -95,7 +97,11 @@ class FilterConfig:
     # --- measurement model (KDE of the pose samples)
     bandwidth_trans_m: float = 0.15  # h: std of the Gaussian translation kernel
     bandwidth_rot_deg: float = 8.0  # s: std (small angles) of the chordal rotation kernel
-    outlier_weight: float = 0.05  # eps in (0, 1): mixture weight of the outlier term; caps a frame's ratio
+    # eps in (0, 1): mixture weight of the outlier term; caps a frame's likelihood ratio at ~1/eps. 0.15: a
+    # learned posterior misses the true mode on runs of similar frames (mode precision ~0.5 on the ceiling);
+    # on the tuning sequences (seeds 0-9, with estimate persistence) 0.15 cut the ATE from 0.64 to 0.46 m
+    # against 0.05 (0.79 m with neither). The exact posterior needs no floor that high (see the module text).
+    outlier_weight: float = 0.15
     likelihood_power: float = 0.3  # beta in (0, 1]: weights use l^beta (tempering; see the module docstring)
     kde_max_samples: int | None = 256  # random subset of the samples used by the KDE (None: all; speed)
     kde_n_reference: int = 64  # samples at which the KDE's own mean density p_bar is estimated

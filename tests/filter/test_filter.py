@@ -39,7 +39,7 @@ def test_samples_far_from_every_particle_leave_the_belief_unchanged():
     assert _finite(r)
     w = pf.weights()
     np.testing.assert_allclose(w, np.full(500, 1 / 500), rtol=1e-9)  # every l is the floor: no change
-    assert r.mean_likelihood == pytest.approx(0.05 ** 0.3)  # outlier_weight ** likelihood_power
+    assert r.mean_likelihood == pytest.approx(0.15 ** 0.3)  # outlier_weight ** likelihood_power
     assert np.linalg.norm(r.estimate.T_world_cam[:3, 3] - before.t_N3.mean(axis=0)) < 0.05
 
 
