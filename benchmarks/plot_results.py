@@ -4,8 +4,8 @@
         runs/accuracy_ceiling/accuracy.json --kidnap apr=runs/kidnap_apr.json mdn=... --out docs/img/results.png
 
 Left: recall at 0.3 m / 20 deg, mode coverage and mode precision per method, one group of bars per scene.
-Right (when ``--kidnap`` is given): median recovery frames after the kidnapping and ATE per learned proposal,
-next to uniform injection on the same runs (taken from the first kidnap file). Reads JSON only; writes the
+Right (when ``--kidnap`` is given): converging and recovery rates (median recovery and ATE written above) per
+learned proposal, and uniform injection on the runs of the last kidnap file. Reads JSON only; writes the
 PNG atomically.
 """
 
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import matplotlib
@@ -50,24 +49,21 @@ def _accuracy_panels(axes, reports: list[dict]) -> None:
 
 
 def _kidnap_panel(ax, kidnap: dict[str, dict]) -> None:
-    names, recov, ate = [], [], []
-    first = next(iter(kidnap.values()))
-    rows = [(m, rep["proposals"]["cvae"]) for m, rep in kidnap.items()] + [("uniform", first["proposals"]["uniform"])]
-    for name, s in rows:
-        names.append(name)
-        recov.append(math.nan if s["median_recovery_frames"] is None else s["median_recovery_frames"])
-        ate.append(math.nan if s["ate_rmse_m"] is None else s["ate_rmse_m"])
-    x = np.arange(len(names))
-    ax.bar(x - 0.2, recov, 0.4, label="median recovery (frames)")
-    ax.set_ylabel("frames")
-    ax2 = ax.twinx()
-    ax2.bar(x + 0.2, ate, 0.4, color="tab:orange", label="ATE RMSE (m)")
-    ax2.set_ylabel("m")
-    ax.set_xticks(x, names)
-    ax.set_title(f"kidnapped robot, {first['runs']} ceiling runs (failed recovery: NaN bar)")
-    h1, l1 = ax.get_legend_handles_labels()
-    h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, fontsize=8)
+    """Converging and recovery rates per learned proposal; uniform injection from the last file's runs."""
+    last_name, last = list(kidnap.items())[-1]
+    rows = [(m, rep["proposals"]["cvae"]) for m, rep in kidnap.items()]
+    rows.append((f"uniform\n({last_name})", last["proposals"]["uniform"]))
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [s["converging_rate"] for _, s in rows], 0.4, label="converging rate")
+    ax.bar(x + 0.2, [s["recovery_rate"] for _, s in rows], 0.4, label="recovery rate")
+    for i, (_, s) in enumerate(rows):
+        med, ate = s["median_recovery_frames"], s["ate_rmse_m"]
+        text = ("recov. fail" if med is None else f"recov. {med:g} fr") + ("" if ate is None else f"\nATE {ate:.2f} m")
+        ax.text(i, 1.07, text, ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(x, [name for name, _ in rows], fontsize=8)
+    ax.set_ylim(0, 1.35)
+    ax.set_title(f"kidnapped robot, {last['runs']} ceiling runs, learned proposals")
+    ax.legend(fontsize=8, loc="center left")
 
 
 def main() -> int:
