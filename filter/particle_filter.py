@@ -29,7 +29,7 @@ Augmented MCL (Thrun, Burgard, Fox, Probabilistic Robotics, table 8.3): w_slow +
 w_fast += alpha_fast (L - w_fast), inject a fraction max(0, 1 - w_fast / w_slow) (plus
 ``constant_injection``, capped at ``max_injection``). Both averages start at the first frame's L (not at 0
 as in the book, which would need a warm-up). alpha_slow = 0.02 (time constant ~50 frames, ~3 s at 15 Hz),
-alpha_fast = 0.3 (~3 frames): after a kidnapping L falls from ~0.9 to ~0.4 and particles are injected from
+alpha_fast = 0.3 (~3 frames): after a kidnapping L falls from ~0.9 to ~0.57 (eps^beta) and particles are injected from
 the next frame on; single odd frames move w_fast too little to inject much. A drop of L also happens when a
 measurement eliminates part of a multi-modal belief (a landmark comes into view): injection from the
 proposal then adds particles at the modes the measurement supports, which is harmless.
