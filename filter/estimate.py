@@ -175,9 +175,10 @@ def cluster_hypotheses(R_N33: np.ndarray, t_N3: np.ndarray, w_N: np.ndarray, *, 
     centre = w_N @ t_N3
     # Every per-cluster moment in ONE product: rows of X are t (about the overall mean, which keeps the
     # covariance free of cancellation), the 6 distinct products t_a t_b, and the 9 entries of R.
-    tT = (t_N3 - centre).T
+    t = t_N3 - centre
+    tT = t.T
     X = np.empty((N, 18))
-    X[:, :3] = tT.T
+    X[:, :3] = t
     for c, (a, b) in enumerate(_PAIRS):
         X[:, 3 + c] = tT[a] * tT[b]
     X[:, 9:] = vecR

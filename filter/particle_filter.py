@@ -50,7 +50,7 @@ from .measurement import kde_likelihood
 from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
 from .resample import BACKENDS, METHODS, resample_indexes
-from .se3 import cross, make_T
+from .se3 import cross, make_T, rotation_angle
 
 INJECTION_MODES = ("augmented", "constant", "none")
 
@@ -325,11 +325,11 @@ class ParticleFilter:
         best = hyps[0]
         if self._last_estimate is not None and c.estimate_persistence > 0 and len(hyps) > 1:
             T_pred = self._last_estimate if T_prev_cur is None else self._last_estimate @ T_prev_cur
-            cos_gate = math.cos(math.radians(c.persistence_gate_deg))
+            gate_rad = math.radians(c.persistence_gate_deg)
             for h in hyps:  # heaviest first: the first one inside the gate is the continuing hypothesis
                 T_h = h.T_world_cam
                 near = np.linalg.norm(T_h[:3, 3] - T_pred[:3, 3]) < c.persistence_gate_m
-                if near and (np.trace(T_h[:3, :3].T @ T_pred[:3, :3]) - 1.0) / 2.0 > cos_gate:
+                if near and rotation_angle(T_h[:3, :3], T_pred[:3, :3]) < gate_rad:
                     if h.weight >= c.estimate_persistence * best.weight:
                         best = h
                     break

@@ -193,8 +193,9 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
                disable=not (progress and ctx.is_main), dynamic_ncols=True)
     postfix: dict[str, str] = {}
     for it in range(start, train_cfg.iters):
+        lr = train_cfg.lr_at(it)
         for group in optimizer.param_groups:
-            group["lr"] = train_cfg.lr_at(it)
+            group["lr"] = lr
         batch = stream.next_batch()
         x = augment(to_float(batch.images, device), train_cfg.augment, gens["augment"])
         x = x.contiguous(memory_format=torch.channels_last)
@@ -205,7 +206,7 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
         optimizer.step()
         done = it + 1
         if done % train_cfg.log_every == 0 or done == train_cfg.iters:
-            row = {"iter": done, "lr": train_cfg.lr_at(it), "loss": float(loss.detach()),
+            row = {"iter": done, "lr": lr, "loss": float(loss.detach()),
                    **{k: float(v) for k, v in terms.items()}}
             if "trans" in row:
                 row["trans_m"] = row["trans"] * normalization.scale
