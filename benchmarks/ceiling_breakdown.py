@@ -34,15 +34,14 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model = load_checkpoint(args.checkpoint).eval()
-    overrides = scene_overrides_of(model, "ceiling")
-    query = "&".join([f"n={args.n}", f"seed={args.seed}"] + [f"{k}={v}" for k, v in overrides.items()])
-    scene = open_scene("synthetic:ceiling" + (f"?{'&'.join(f'{k}={v}' for k, v in overrides.items())}"
-                                                if overrides else ""))
-    frames = list(open_eval_data(f"synthetic:ceiling?{query}"))
+    layout = [f"{k}={v}" for k, v in scene_overrides_of(model, "ceiling").items()]
+    scene = open_scene("synthetic:ceiling" + ("?" + "&".join(layout) if layout else ""))
+    frames = list(open_eval_data("synthetic:ceiling?" + "&".join([f"n={args.n}", f"seed={args.seed}", *layout])))
+    generator = torch.Generator().manual_seed(0)  # the latents: the same figures on every run
     rows = []
     for i in range(0, len(frames), 16):
         batch = frames[i:i + 16]
-        R, t = sample(model, [f.image for f in batch], args.samples)
+        R, t = sample(model, [f.image for f in batch], args.samples, generator=generator)
         for f, Rb, tb in zip(batch, R, t, strict=True):
             R_gt, t_gt = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
             hit = metrics.query_hits(Rb, tb, R_gt, t_gt, GAMMA)["0.3m_20deg"]
@@ -60,7 +59,7 @@ def main() -> int:
     print(line("all", np.ones(len(rows), bool)))
     for lo, hi in FRACTION_BINS:
         print(line(f"landmark in view, {lo:.0%}-{min(hi, 1):.0%} of the pixels",
-                   (rows[:, 1] > lo if lo == 0 else rows[:, 1] >= lo) & (rows[:, 1] < hi)))
+                   (rows[:, 1] > 0) & (rows[:, 1] >= lo) & (rows[:, 1] < hi)))
     for k in np.unique(rows[rows[:, 1] == 0, 0]).astype(int):
         print(line(f"no landmark, {k} true modes", (rows[:, 1] == 0) & (rows[:, 0] == k)))
     return 0
