@@ -93,6 +93,13 @@ class TrainConfig:
     beta: float = 0.3  # weight of KL(q(z|y) || N(0, I)) after warm-up
     beta_warmup_start: int = 1000  # beta is 0 before this iteration ...
     beta_warmup_iters: int = 4000  # ... then rises linearly to ``beta`` over this many iterations
+    # Optional decay after the warm-up (not in the paper): beta falls linearly from ``beta`` to ``beta_end``
+    # at the last iteration. A high beta early makes z dear, so the decoder learns to read the image; the
+    # lower beta late lets z carry the choice among identical-looking modes. None: beta stays constant.
+    beta_end: float | None = None
+    # "Free bits" (not in the paper; 0 = the paper's loss): per latent dimension, the batch-mean KL below this
+    # many nats is not penalised (see reloc.model.kl_penalty).
+    kl_free_nats_per_dim: float = 0.0
     # The warm-up above is meant for runs of at least this many iterations; shorter runs scale its start and
     # length by iters / schedule_reference_iters, so the schedule keeps its shape (see train.beta_at).
     schedule_reference_iters: int = 10_000
@@ -126,9 +133,13 @@ class TrainConfig:
         start, length = self.beta_warmup_start * scale, self.beta_warmup_iters * scale
         if step < start:
             return 0.0
-        if length <= 0:
+        if length > 0 and step < start + length:
+            return self.beta * (step - start) / length
+        if self.beta_end is None:
             return self.beta
-        return self.beta * min(1.0, (step - start) / length)
+        decay_start = start + max(0.0, length)
+        progress = min(1.0, (step - decay_start) / max(1.0, self.iters - 1 - decay_start))
+        return self.beta + (self.beta_end - self.beta) * progress
 
     def lr_at(self, step: int) -> float:
         """Learning rate of iteration ``step`` (0-based) under ``lr_schedule``."""
@@ -148,6 +159,10 @@ class TrainConfig:
         for name in ("lr", "beta", "lambda_r", "lambda_t"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{where} [{name}]: expected a positive number, got {getattr(self, name)!r}")
+        if self.beta_end is not None and not self.beta_end > 0:
+            raise InputError(f"{where} [beta_end]: expected a positive number or null, got {self.beta_end!r}")
+        if not self.kl_free_nats_per_dim >= 0:
+            raise InputError(f"{where} [kl_free_nats_per_dim]: expected >= 0, got {self.kl_free_nats_per_dim!r}")
         if self.lr_schedule not in ("constant", "cosine"):
             raise InputError(f"{where} [lr_schedule]: expected constant or cosine, got {self.lr_schedule!r}")
         if not 0 <= self.lr_min_ratio <= 1:
@@ -209,6 +224,8 @@ def from_dict(cls, data: dict, where: str, base=None):
 
 def _coerce(value, hint, where: str):
     if isinstance(hint, types.UnionType):
+        if value is None and type(None) in typing.get_args(hint):
+            return None
         hint = next(h for h in typing.get_args(hint) if h is not type(None))
     if hint is bool:
         if isinstance(value, bool):

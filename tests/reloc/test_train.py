@@ -28,6 +28,30 @@ def test_beta_schedule_paper_and_scaled():
     assert [short.beta_at(s) for s in (199, 200, 600, 1000, 1999)] == pytest.approx([0, 0, 0.15, 0.3, 0.3])
 
 
+
+def test_beta_decay_after_warmup():
+    cfg = TrainConfig(iters=1001, beta=0.5, beta_end=0.3, beta_warmup_start=0, beta_warmup_iters=100,
+                      schedule_reference_iters=1001)
+    # warm-up 0 -> 0.5 over 100 steps, then linear down to 0.3 at the last step (1000)
+    assert [cfg.beta_at(s) for s in (0, 50, 100, 550, 1000)] == pytest.approx([0, 0.25, 0.5, 0.4, 0.3])
+    assert TrainConfig(iters=1001, beta=0.5, beta_warmup_iters=100).beta_at(1000) == 0.5  # no beta_end: flat
+    with pytest.raises(InputError, match=r"beta_end"):
+        TrainConfig(beta_end=0.0).validate()
+
+
+def test_kl_free_bits():
+    from reloc.model import kl_penalty, kl_to_standard_normal
+    gen = torch.Generator().manual_seed(0)
+    mu = (0.2 * torch.randn(16, 4, generator=gen)).requires_grad_()
+    logvar = 0.1 * torch.randn(16, 4, generator=gen)
+    assert kl_penalty(mu, logvar).item() == pytest.approx(kl_to_standard_normal(mu, logvar).mean().item())
+    mu.data[:, 0] += 3.0  # dimension 0 now carries ~4.5 nats, the others far below the free 0.75
+    free = kl_penalty(mu, logvar, 0.75)
+    kl_d = 0.5 * (mu.square() + logvar.exp() - logvar - 1.0).mean(0)
+    assert free.item() == pytest.approx(kl_d[0].item() + 3 * 0.75)
+    free.backward()
+    assert mu.grad[:, 1:].abs().max() == 0 and mu.grad[:, 0].abs().min() > 0  # free dims cost nothing
+
 def test_lr_schedules():
     assert TrainConfig(lr=1e-3).lr_at(0) == TrainConfig(lr=1e-3).lr_at(9999) == 1e-3  # the paper: constant
     cos = TrainConfig(iters=1000, lr=1e-3, lr_schedule="cosine", lr_min_ratio=0.1, lr_warmup_iters=10)
