@@ -1,14 +1,17 @@
 """Estimate: cluster weighted particles into pose hypotheses.
 
-Two stages, both vectorised over particles:
+Two stages, each one compiled pass over the particles (``kernels.py``; the numpy formulations
+``rotation_groups_numpy`` and ``translation_components_numpy`` are kept as references, and the latter
+also serves grids too large to hold densely):
 1. Rotation: leader clustering; the heaviest particle not yet grouped leads a group that takes every
    ungrouped particle within ``rot_split_deg`` of it; repeat (at most ``max_rot_splits`` groups, then one
    catch-all). This separates, e.g., the 180-degree yaw copies of a ceiling pose, even where they sit
    next to each other.
 2. Translation, within each rotation group: particles fall into cubic cells of ``cell_m``; occupied cells
    (holding at least ``min_cell_weight``, so that a few stray particles cannot bridge two modes) touching
-   each other (26-neighbourhood) form one component (union-find on the sparse cell graph, so the cost
-   depends on the occupied cells, never on the extent of the scene).
+   each other (26-neighbourhood) form one component (union-find on the cell graph; a dense grid of the
+   particles' bounding box, or sorted keys when that box is large, so the cost never depends on the extent
+   of the scene).
 
 Each hypothesis reports the weighted mean translation, the chordal mean rotation (SVD projection of the
 weighted mean of R), the 3x3 weighted translation covariance and its total weight.
@@ -22,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .se3 import make_T, project_to_so3
 
 # Half of the 26 neighbour offsets: an undirected edge needs only one direction.
@@ -45,7 +49,15 @@ class Hypothesis:
 
 
 def rotation_groups(R_N33: np.ndarray, w_N: np.ndarray, rot_split_deg: float, max_groups: int = 8) -> np.ndarray:
-    """Leader clustering of rotations: group (N,) of every particle.
+    """Leader clustering of rotations: group (N,) of every particle (compiled; see rotation_groups_numpy)."""
+    min_trace = 1.0 + 2.0 * math.cos(math.radians(rot_split_deg))  # trace(R_a^T R_b) at that angle
+    return kernels.rotation_groups(np.ascontiguousarray(R_N33, dtype=float), np.asarray(w_N, dtype=float),
+                                   min_trace, max_groups)
+
+
+def rotation_groups_numpy(R_N33: np.ndarray, w_N: np.ndarray, rot_split_deg: float,
+                          max_groups: int = 8) -> np.ndarray:
+    """Leader clustering of rotations in numpy (the reference for the compiled rotation_groups).
 
     The heaviest ungrouped particle leads a new group that takes every ungrouped particle within
     ``rot_split_deg`` of it; after ``max_groups`` leaders the rest share one catch-all group.
@@ -87,8 +99,6 @@ def _union_find(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
             parent = pp
 
 
-_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # distinct entries of a symmetric 3x3
-_PAIR_INDEX = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # (a, b) -> position in _PAIRS
 
 _DENSE_GRID_MAX = 1 << 18  # cells (groups x box) up to which the occupancy grid is a dense array
 
@@ -104,6 +114,22 @@ def translation_components(t_N3: np.ndarray, cell_m: float, w_N: np.ndarray | No
     """
     N = len(t_N3)
     w = np.ones(N) if w_N is None else w_N
+    g = np.zeros(N, dtype=np.int64) if group_N is None else group_N
+    ok, label = kernels.grid_components(np.ascontiguousarray(t_N3, dtype=float), float(cell_m),
+                                        np.asarray(w, dtype=float), float(min_cell_weight),
+                                        np.asarray(g, dtype=np.int64), _HALF_NEIGHBOURS, _DENSE_GRID_MAX)
+    if ok:  # the dense grid, compiled (one pass, no sorting); the numpy code below is the reference
+        return label
+    return translation_components_numpy(t_N3, cell_m, w, min_cell_weight, g)
+
+
+def translation_components_numpy(t_N3: np.ndarray, cell_m: float, w_N: np.ndarray | None = None,
+                                 min_cell_weight: float = 0.0, group_N: np.ndarray | None = None,
+                                 dense_max: int | None = None) -> np.ndarray:
+    """:func:`translation_components` in numpy: the dense grid up to ``dense_max`` cells (default
+    ``_DENSE_GRID_MAX``), else sorted keys."""
+    N = len(t_N3)
+    w = np.ones(N) if w_N is None else w_N
     cells = np.floor(np.ascontiguousarray(t_N3.T) / cell_m).astype(np.int64)  # (3, N): fast row reductions
     cells -= cells.min(axis=1, keepdims=True)
     dims = cells.max(axis=1) + 3  # one empty layer on each side so neighbour keys never wrap
@@ -113,7 +139,7 @@ def translation_components(t_N3: np.ndarray, cell_m: float, w_N: np.ndarray | No
     # Flat key offsets of the 13 half-neighbours (same group).
     offsets = (_HALF_NEIGHBOURS[:, 0] * dims[1] + _HALF_NEIGHBOURS[:, 1]) * dims[2] + _HALF_NEIGHBOURS[:, 2]
     size = n_groups * int(np.prod(dims))
-    if size <= _DENSE_GRID_MAX:
+    if size <= (_DENSE_GRID_MAX if dense_max is None else dense_max):
         # Dense grid: cell weights by bincount, neighbours by direct lookup (no sorting at all).
         cell_w = np.bincount(key, weights=w, minlength=size)
         occ_keys = np.flatnonzero(cell_w >= min_cell_weight if min_cell_weight > 0 else cell_w > 0)
@@ -151,8 +177,6 @@ def cluster_hypotheses(R_N33: np.ndarray, t_N3: np.ndarray, w_N: np.ndarray, *, 
     ``w_N`` must be normalised (sum 1). Particles in cells lighter than ``min_cell_weight`` belong to no
     hypothesis, so the weights of the hypotheses can sum to slightly less than 1.
     """
-    N = len(w_N)
-    vecR = R_N33.reshape(N, 9)
     group = rotation_groups(R_N33, w_N, rot_split_deg, max_rot_splits)
     comp = translation_components(t_N3, cell_m, w_N, min_cell_weight, group)
     valid = comp >= 0
@@ -163,37 +187,18 @@ def cluster_hypotheses(R_N33: np.ndarray, t_N3: np.ndarray, w_N: np.ndarray, *, 
     kept = kept[np.argsort(-comp_w[kept], kind="stable")]  # heaviest first
     remap = np.full(len(comp_w), -1, dtype=np.int64)
     remap[kept] = np.arange(len(kept))
-    cols = np.flatnonzero(valid)
-    lab = remap[comp[cols]]
-    cols, lab = cols[lab >= 0], lab[lab >= 0]
     K = len(kept)
-
-    A = np.zeros((K, N))
-    A[lab, cols] = w_N[cols]  # weighted one-hot: A @ x sums x over each cluster, weighted
-    W = A.sum(axis=1)
-    Wd = np.maximum(W, 1e-300)
-    centre = w_N @ t_N3
-    # Every per-cluster moment in ONE product: rows of X are t (about the overall mean, which keeps the
-    # covariance free of cancellation), the 6 distinct products t_a t_b, and the 9 entries of R.
-    t = t_N3 - centre
-    tT = t.T
-    X = np.empty((N, 18))
-    X[:, :3] = t
-    for c, (a, b) in enumerate(_PAIRS):
-        X[:, 3 + c] = tT[a] * tT[b]
-    X[:, 9:] = vecR
-    moments = (A @ X) / Wd[:, None]  # (K, 18) weighted means
-    mu = moments[:, :3]
-    second = moments[:, 3 + _PAIR_INDEX]  # (K, 3, 3) from the 6 distinct products
-    cov = second - mu[:, :, None] * mu[:, None, :]
-    M_mean = moments[:, 9:].reshape(K, 3, 3)  # weighted mean of R: its SVD projection is the chordal mean
-    R_mean = project_to_so3(M_mean)
+    label = np.where(valid, remap[np.maximum(comp, 0)], -1)  # cluster 0..K-1 of every particle, or -1
+    # Weight, count, mean and covariance of t and mean of R of every kept cluster in one compiled pass.
+    W, counts, mu, cov, M_mean = kernels.cluster_moments(label, np.asarray(w_N, dtype=float),
+                                                         np.ascontiguousarray(t_N3, dtype=float),
+                                                         np.ascontiguousarray(R_N33, dtype=float), K)
+    R_mean = project_to_so3(M_mean)  # the SVD projection of the weighted mean of R is the chordal mean
     # Spread in rotation without a pass over the particles: the weighted mean of trace(R_mean^T R_i) is
     # trace(R_mean^T M_mean), and 2 (1 - cos theta) = |R_i - R_mean|_F^2 / 2 ~ theta^2; so the RMS of
     # sqrt(2 (1 - cos theta)) (the "chordal angle", equal to theta to 1 % below 30 degrees) comes for free.
     mean_cos = (np.einsum("kij,kij->k", R_mean, M_mean) - 1.0) / 2.0
     rot_var = np.maximum(2.0 * (1.0 - mean_cos), 0.0)
-    counts = np.bincount(lab, minlength=K)
-    return [Hypothesis(T_world_cam=make_T(R_mean[k], mu[k] + centre), cov_t_33=cov[k], weight=float(W[k]),
+    return [Hypothesis(T_world_cam=make_T(R_mean[k], mu[k]), cov_t_33=cov[k], weight=float(W[k]),
                        n_particles=int(counts[k]), rot_std_deg=float(np.degrees(np.sqrt(rot_var[k]))))
             for k in range(K) if k == 0 or W[k] >= min_weight]

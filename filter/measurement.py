@@ -37,7 +37,9 @@ than the whole 2 ms budget, so at most ``max_samples`` samples (a uniformly rand
 filter's generator) enter the KDE: an unbiased estimate of the same density, just noisier (256 samples:
 ~0.6-0.9 ms). p_bar is estimated at the first ``n_reference`` of those samples (themselves a random subset).
 The rows go through in cache-sized chunks, split across ``n_threads`` threads (numpy releases the GIL in
-matmul and exp).
+matmul and exp). The features are written by one compiled pass each (``kernels.kde_features``; ``_features``
+below is the numpy reference the tests compare it with); the N x M pass stays in numpy, whose vectorised
+float32 exp is faster than anything a plain compiled loop gets from libm.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+
+from .kernels import kde_features
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
@@ -125,15 +129,19 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     s = math.radians(bandwidth_rot_deg)
     centre = samples_t_M3.mean(axis=0)
     n_ref = min(n_reference, M)
-    G = _features(samples_R_M33, samples_t_M3, centre, h, s, query=False)
-    Q = np.concatenate([_features(R_N33, t_N3, centre, h, s, query=True),
-                        _features(samples_R_M33[:n_ref], samples_t_M3[:n_ref], centre, h, s, query=True)])
-    sums = kernel_sums(Q, G, n_threads)
     N = len(R_N33)
+    # The features in one compiled pass each (kernels.kde_features; _features is the numpy reference).
+    G = np.empty((M, 14), dtype=np.float32)
+    kde_features(np.ascontiguousarray(samples_R_M33, dtype=float), np.ascontiguousarray(samples_t_M3, dtype=float),
+                 centre, h, s, False, G, 0)
+    Q = np.empty((N + n_ref, 14), dtype=np.float32)
+    kde_features(np.ascontiguousarray(R_N33, dtype=float), np.ascontiguousarray(t_N3, dtype=float), centre, h, s,
+                 True, Q, 0)
+    Q[N:] = G[:n_ref, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 12]]  # the same samples as queries
+    sums = kernel_sums(Q, G, n_threads)
     # p_bar from the reference samples; each includes its own kernel (= 1), so the mean is >= 1 / M > 0.
-    log_p_bar = math.log(sums[N:].mean())
-    with np.errstate(divide="ignore"):  # a particle far from every sample: log 0 = -inf, the floor wins
-        log_ratio = np.log(sums[:N]) - log_p_bar
+    p_bar = float(sums[N:].mean())
     eps = float(outlier_weight)  # 0 < eps < 1, checked by FilterConfig
-    log_l = np.logaddexp(math.log1p(-eps) + log_ratio, math.log(eps))
+    # log l = log((1 - eps) p / p_bar + eps): finite even where p = 0 (a particle far from every sample).
+    log_l = np.log(sums[:N] * ((1.0 - eps) / p_bar) + eps)
     return KdeLikelihood(log_l_N=log_l, n_samples=M)

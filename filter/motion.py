@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels import predict_poses
 from .se3 import rotation_angle, se3_exp_rows
 
 
@@ -52,15 +53,32 @@ def predict(R_N33: np.ndarray, t_N3: np.ndarray, T_prev_cur: np.ndarray | None, 
     """New (R, t) of every particle after one increment (None: no odometry, pure diffusion)."""
     N = len(R_N33)
     sigma_trans, sigma_rot = noise.sigmas(T_prev_cur)
-    xi = rng.standard_normal((6, N))  # one particle per column: contiguous rows for se3_exp_rows
+    xi = rng.standard_normal((6, N))  # one particle per column
+    xi[:3] *= sigma_trans
+    xi[3:] *= sigma_rot
+    if T_prev_cur is None:
+        R_inc, t_inc = np.eye(3), np.zeros(3)
+    else:
+        R_inc, t_inc = np.ascontiguousarray(T_prev_cur[:3, :3]), np.ascontiguousarray(T_prev_cur[:3, 3])
+    R_new, t_new = np.empty((N, 3, 3)), np.empty((N, 3))
+    # T_i @ T_prev_cur @ exp(xi_i) in one compiled pass (kernels.py says why); predict_numpy is the reference.
+    predict_poses(np.ascontiguousarray(R_N33, dtype=float), np.ascontiguousarray(t_N3, dtype=float), R_inc, t_inc,
+                  xi, R_new, t_new)
+    return R_new, t_new
+
+
+def predict_numpy(R_N33: np.ndarray, t_N3: np.ndarray, T_prev_cur: np.ndarray | None, noise: MotionNoise,
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`predict` in plain numpy (the same draws from ``rng``): the reference the tests compare with."""
+    N = len(R_N33)
+    sigma_trans, sigma_rot = noise.sigmas(T_prev_cur)
+    xi = rng.standard_normal((6, N))
     xi[:3] *= sigma_trans
     xi[3:] *= sigma_rot
     R_xi, t_xi = se3_exp_rows(xi)
     if T_prev_cur is None:
         return np.matmul(R_N33, R_xi), t_N3 + np.einsum("nij,nj->ni", R_N33, t_xi)
     R_inc, t_inc = T_prev_cur[:3, :3], T_prev_cur[:3, 3]
-    # T_i @ T_prev_cur @ exp(xi_i). The fixed factor goes in as plain GEMMs over the stacked rows of all R_i:
-    # (R_i R_inc) is rows(R) @ R_inc, and R_i t_inc is rows(R) @ t_inc.
     rows = R_N33.reshape(-1, 3)
     RR = (rows @ R_inc).reshape(N, 3, 3)
     t_new = t_N3 + (rows @ t_inc).reshape(N, 3) + np.einsum("nij,nj->ni", RR, t_xi)

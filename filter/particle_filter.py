@@ -46,11 +46,12 @@ import numpy as np
 
 from .errors import FilterError
 from .estimate import Hypothesis, cluster_hypotheses
+from .kernels import rotation_errors
 from .measurement import kde_likelihood
 from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
 from .resample import BACKENDS, METHODS, resample_indexes
-from .se3 import cross, make_T, rotation_angle
+from .se3 import make_T, rotation_angle
 
 INJECTION_MODES = ("augmented", "constant", "none")
 
@@ -237,15 +238,7 @@ def _check_samples(R, t, name: str, cfg: FilterConfig) -> tuple[np.ndarray, np.n
         ok = np.isfinite(Rf).all(axis=1) & np.isfinite(t).all(axis=1)
         R, t, Rf = R[ok], t[ok], Rf[ok]
     if cfg.check_rotations and len(R):
-        C = np.ascontiguousarray(Rf.T)  # (9, M): row 3 i + j holds R[:, i, j]
-        x, y, z = C[0::3], C[1::3], C[2::3]  # (3, M) each: the columns of every R
-        # |R^T R - I| from the six distinct column dot products (a batched 3x3 matmul costs 4x more).
-        err = np.abs((x * x).sum(0) - 1.0)
-        for a, b in ((y, y), (z, z)):
-            np.maximum(err, np.abs((a * b).sum(0) - 1.0), out=err)
-        for a, b in ((x, y), (x, z), (y, z)):
-            np.maximum(err, np.abs((a * b).sum(0)), out=err)
-        det = (z * cross(x.T, y.T).T).sum(0)
+        err, det = rotation_errors(np.ascontiguousarray(R))  # |R^T R - I| and det R of every sample, compiled
         bad = (err > cfg.rotation_tol) | (det < 0)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
