@@ -120,6 +120,10 @@ class TrainConfig:
     val_gamma: float = 0.1  # recall's gamma during validation
     ckpt_every: int = 1000  # iterations between atomic checkpoints (one is always written at the end)
     log_every: int = 10  # iterations between progress-bar updates
+    # Make the next batch in a background thread while this one trains (data.Prefetcher). Off by default: on
+    # this 2-core CPU the thread competes with torch's own and 300 ceiling steps took 26-27 s against 22-25 s
+    # without it; it pays where the CPU is idle during the step (training on a GPU).
+    prefetch: bool = False
     seed: int = 0  # seeds every random generator (poses, augmentation, latents, initialisation)
 
     def beta_at(self, step: int) -> float:

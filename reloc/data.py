@@ -15,7 +15,9 @@ of ``image_size`` is cropped (randomly in training when augmentation asks for it
 
 from __future__ import annotations
 
+import copy
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import parse_qsl
@@ -164,37 +166,57 @@ def to_float(batch_BHW3: torch.Tensor, device: torch.device | None = None) -> to
 
 
 def augment(x: torch.Tensor, cfg: AugmentConfig, generator: torch.Generator) -> torch.Tensor:
-    """Photometric jitter and Gaussian blur on a float batch (B, 3, H, W) in [0, 1], all vectorised."""
-    b = x.shape[0]
+    """Photometric jitter and Gaussian blur on a float batch (B, 3, H, W) in [0, 1], all vectorised.
+
+    Per image: brightness b and channel gains g (x_c -> b g_c x_c), contrast c (blend towards the image mean),
+    saturation s (blend towards grey, weights w = 0.299, 0.587, 0.114), then a blur for a random subset, then
+    a clamp to [0, 1]. The jitter steps are all affine in the pixel values, so they compose into ONE 3 x 3
+    matrix and offset per image,
+
+        y_i = c (s b g_i x_i + (1 - s) sum_j w_j b g_j x_j) + (1 - c) m,   m = mean over c, h, w of b g_c x_c,
+
+    applied in one batched matmul over the channels (channels_last input needs no copy): one pass over the
+    pixels instead of ten (the step-by-step version took ~9 ms of a 95 ms training step at batch 32, 128 px).
+    """
+    b, n_ch, h, w = x.shape
 
     def uniform(half_width: float, *shape) -> torch.Tensor:
         r = torch.rand(b, *shape, generator=generator, device=x.device)
         return 1.0 + (2.0 * r - 1.0) * half_width
 
-    x = x * (uniform(cfg.brightness, 1, 1, 1) * uniform(cfg.color_gain, 3, 1, 1))
-    mean = x.mean(dim=(1, 2, 3), keepdim=True)
-    x = (x - mean) * uniform(cfg.contrast, 1, 1, 1) + mean
-    grey = (x * x.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)
-    x = (x - grey) * uniform(cfg.saturation, 1, 1, 1) + grey
+    gain = uniform(cfg.brightness, 1) * uniform(cfg.color_gain, 3)  # (B, 3); draws in the original order
+    contrast = uniform(cfg.contrast, 1)[:, :, None]  # (B, 1, 1)
+    sat = uniform(cfg.saturation, 1)[:, :, None]
+    grey_w = x.new_tensor([0.299, 0.587, 0.114])
+    mean = (gain * x.mean(dim=(2, 3))).mean(1)  # (B,)
+    M = contrast * (sat * torch.diag_embed(gain) + (1.0 - sat) * (grey_w * gain)[:, None, :])  # (B, 3, 3)
+    offset = ((1.0 - contrast[:, :, 0]) * mean[:, None])[:, :, None]  # (B, 1, 1)
+    # (B, H*W, 3) rows of pixels (a view for channels_last), times M^T, plus the offset.
+    pixels = x.permute(0, 2, 3, 1).reshape(b, h * w, n_ch)
+    y = torch.baddbmm(offset, pixels, M.transpose(1, 2)).view(b, h, w, n_ch).permute(0, 3, 1, 2)
     if cfg.blur_prob > 0 and cfg.blur_sigma_max > 0:
-        x = _random_blur(x, cfg, generator)
-    return x.clamp_(0.0, 1.0)
+        y = _random_blur(y, cfg, generator)
+    return y.clamp_(0.0, 1.0)
 
 
 def _random_blur(x: torch.Tensor, cfg: AugmentConfig, generator: torch.Generator) -> torch.Tensor:
+    """Separable Gaussian blur of the images drawn with probability blur_prob (the others untouched)."""
     b, c, h, w = x.shape
     radius = max(1, math.ceil(2 * cfg.blur_sigma_max))
     sigma = 0.1 + torch.rand(b, generator=generator, device=x.device) * max(cfg.blur_sigma_max - 0.1, 0.0)
     apply = torch.rand(b, generator=generator, device=x.device) < cfg.blur_prob
+    idx = apply.nonzero().squeeze(1)
+    if len(idx) == 0:
+        return x
+    n = len(idx)
     offsets = torch.arange(-radius, radius + 1, device=x.device, dtype=x.dtype)
-    k = torch.exp(-0.5 * (offsets / sigma[:, None]) ** 2)
-    k = k / k.sum(1, keepdim=True)
-    identity = (offsets == 0).to(x.dtype).expand_as(k)
-    k = torch.where(apply[:, None], k, identity).repeat_interleave(c, 0)  # one kernel per image channel
-    y = torch.nn.functional.pad(x.reshape(1, b * c, h, w), (radius, radius, radius, radius), mode="reflect")
-    y = torch.nn.functional.conv2d(y, k.view(b * c, 1, 1, -1), groups=b * c)
-    y = torch.nn.functional.conv2d(y, k.view(b * c, 1, -1, 1), groups=b * c)
-    return y.view(b, c, h, w)
+    k = torch.exp(-0.5 * (offsets / sigma[idx, None]) ** 2)
+    k = (k / k.sum(1, keepdim=True)).repeat_interleave(c, 0)  # one kernel per image channel
+    y = torch.nn.functional.pad(x[idx].reshape(1, n * c, h, w), (radius, radius, radius, radius), mode="reflect")
+    y = torch.nn.functional.conv2d(y, k.view(n * c, 1, 1, -1), groups=n * c)
+    y = torch.nn.functional.conv2d(y, k.view(n * c, 1, -1, 1), groups=n * c)
+    x[idx] = y.view(n, c, h, w)  # x is the caller's fresh jittered batch
+    return x
 
 
 # --- training streams --------------------------------------------------------------------------------------
@@ -316,3 +338,51 @@ def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: in
     stream = SequenceStream(sequences, cfg, batch_size, seed=seed, rank=rank, world_size=world_size,
                             crop_generator=crop_generator)
     return stream, PoseNormalization.from_positions(stream.dataset.poses_N44[:, :3, 3])
+
+
+class Prefetcher:
+    """Makes the next batch of a stream in a background thread while the caller trains on the current one.
+
+    Why: on the CPU, rendering or decoding a batch (about 13 ms at batch 32, 128 px: cv2 warps and numpy, which
+    release the GIL) and the training step (torch kernels, which release it too) can overlap instead of taking
+    turns. The batches are exactly the stream's own, in order. ``state_dict()`` and ``generator_state(name)``
+    give the stream's state and the given generators' states as they were right after the last batch handed
+    out (not after the one being prepared), so a checkpoint resumes with the same batches.
+    """
+
+    def __init__(self, stream, generators: dict[str, torch.Generator] | None = None):
+        self.stream = stream
+        self.generators = dict(generators or {})
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reloc-prefetch")
+        self._future = None
+        self._snapshot = self._take()
+
+    def _take(self) -> tuple[dict, dict]:
+        return copy.deepcopy(self.stream.state_dict()), {k: g.get_state() for k, g in self.generators.items()}
+
+    def _produce(self):
+        batch = self.stream.next_batch()
+        return batch, self._take()
+
+    def next_batch(self) -> Batch:
+        if self._future is None:
+            self._future = self._pool.submit(self._produce)
+        batch, self._snapshot = self._future.result()  # re-raises an error of the background thread here
+        self._future = self._pool.submit(self._produce)
+        return batch
+
+    def state_dict(self) -> dict:
+        return self._snapshot[0]
+
+    def generator_state(self, name: str) -> torch.Tensor:
+        return self._snapshot[1][name]
+
+    def close(self) -> None:
+        if self._future is not None:
+            self._future.cancel()
+            try:
+                self._future.result()
+            except Exception:  # noqa: BLE001 - the batch being prepared is discarded, so is its error
+                pass
+            self._future = None
+        self._pool.shutdown(wait=True)

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from .checkpoint import configs_from, model_from, read_checkpoint, save_checkpoint
 from .config import ModelConfig, TrainConfig
-from .data import augment, is_synthetic, make_stream, open_eval_data, open_scene, to_float
+from .data import Prefetcher, augment, is_synthetic, make_stream, open_eval_data, open_scene, to_float
 from .device import bf16_is_fast, resolve_device
 from .errors import InputError
 from .evaluate import evaluate
@@ -170,8 +170,14 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     val_frames = _validation_frames(data, val, train_cfg) if ctx.is_main and train_cfg.val_every else None
     loose = threshold_key(*THRESHOLDS[-1])
 
+    # The batches come from a background thread (data.Prefetcher) unless prefetch is off; either way the
+    # checkpointed states are those right after the last batch trained on.
+    source = Prefetcher(stream, {"crop": gens["crop"]}) if train_cfg.prefetch else stream
+
     def rng_states() -> dict:
-        local = {"stream": stream.state_dict(), **{name: g.get_state() for name, g in gens.items()}}
+        local = {"stream": source.state_dict(), **{name: g.get_state() for name, g in gens.items()}}
+        if source is not stream:
+            local["crop"] = source.generator_state("crop")
         if ctx.world_size == 1:
             return {"rank0": local}
         gathered = [None] * ctx.world_size
@@ -192,36 +198,40 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     bar = tqdm(total=train_cfg.iters, initial=start, desc="train", unit="it",
                disable=not (progress and ctx.is_main), dynamic_ncols=True)
     postfix: dict[str, str] = {}
-    for it in range(start, train_cfg.iters):
-        lr = train_cfg.lr_at(it)
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        batch = stream.next_batch()
-        x = augment(to_float(batch.images, device), train_cfg.augment, gens["augment"])
-        x = x.contiguous(memory_format=torch.channels_last)
-        loss, terms = net(x, batch.R_B33.to(device), batch.t_B3.to(device), step=it, cfg=train_cfg,
-                          generator=gens["latent"])
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        done = it + 1
-        if done % train_cfg.log_every == 0 or done == train_cfg.iters:
-            row = {"iter": done, "lr": lr, "loss": float(loss.detach()),
-                   **{k: float(v) for k, v in terms.items()}}
-            if "trans" in row:
-                row["trans_m"] = row["trans"] * normalization.scale
-            history["loss"].append(row)
-            postfix.update({k: f"{row[k]:.3g}" for k in ("kl", "rot", "trans_m", "beta") if k in row})
-            bar.set_postfix(postfix, refresh=False)
-        if val_frames and done % train_cfg.val_every == 0:
-            result = evaluate(model, val_frames, n=train_cfg.val_samples, gamma=train_cfg.val_gamma, seed=seed)
-            model.train()
-            history["val"].append({"iter": done, **result.to_dict()})
-            postfix["val@" + loose] = f"{result.recall[loose]:.2f}"
-            bar.set_postfix(postfix, refresh=False)
-        bar.update(1)
-        if done % train_cfg.ckpt_every == 0 and done < train_cfg.iters:
-            checkpoint(done)
+    try:
+        for it in range(start, train_cfg.iters):
+            lr = train_cfg.lr_at(it)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            batch = source.next_batch()
+            x = augment(to_float(batch.images, device), train_cfg.augment, gens["augment"])
+            x = x.contiguous(memory_format=torch.channels_last)
+            loss, terms = net(x, batch.R_B33.to(device), batch.t_B3.to(device), step=it, cfg=train_cfg,
+                              generator=gens["latent"])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            done = it + 1
+            if done % train_cfg.log_every == 0 or done == train_cfg.iters:
+                row = {"iter": done, "lr": lr, "loss": float(loss.detach()),
+                       **{k: float(v) for k, v in terms.items()}}
+                if "trans" in row:
+                    row["trans_m"] = row["trans"] * normalization.scale
+                history["loss"].append(row)
+                postfix.update({k: f"{row[k]:.3g}" for k in ("kl", "rot", "trans_m", "beta") if k in row})
+                bar.set_postfix(postfix, refresh=False)
+            if val_frames and done % train_cfg.val_every == 0:
+                result = evaluate(model, val_frames, n=train_cfg.val_samples, gamma=train_cfg.val_gamma, seed=seed)
+                model.train()
+                history["val"].append({"iter": done, **result.to_dict()})
+                postfix["val@" + loose] = f"{result.recall[loose]:.2f}"
+                bar.set_postfix(postfix, refresh=False)
+            bar.update(1)
+            if done % train_cfg.ckpt_every == 0 and done < train_cfg.iters:
+                checkpoint(done)
+    finally:
+        if source is not stream:
+            source.close()
     bar.close()
 
     precision = "fp32"

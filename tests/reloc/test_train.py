@@ -1,6 +1,7 @@
 """Training: the beta schedule, augmentation, exact resume, data sources, and a run that learns the modes."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -80,21 +81,63 @@ def test_augment_is_seeded_bounded_and_changes_images():
     assert torch.allclose(augment(flat, blur_only, torch.Generator().manual_seed(0)), flat, atol=1e-6)
 
 
+
+def _augment_step_by_step(x, cfg, generator):
+    """The jitter written one operation at a time (the reference for the fused reloc.data.augment)."""
+    b = x.shape[0]
+
+    def uniform(half_width, *shape):
+        return 1.0 + (2.0 * torch.rand(b, *shape, generator=generator) - 1.0) * half_width
+
+    x = x * (uniform(cfg.brightness, 1, 1, 1) * uniform(cfg.color_gain, 3, 1, 1))
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = (x - mean) * uniform(cfg.contrast, 1, 1, 1) + mean
+    grey = (x * x.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)
+    x = (x - grey) * uniform(cfg.saturation, 1, 1, 1) + grey
+    c, h, w = x.shape[1:]
+    radius = max(1, math.ceil(2 * cfg.blur_sigma_max))
+    sigma = 0.1 + torch.rand(b, generator=generator) * (cfg.blur_sigma_max - 0.1)
+    apply = torch.rand(b, generator=generator) < cfg.blur_prob
+    offsets = torch.arange(-radius, radius + 1, dtype=x.dtype)
+    k = torch.exp(-0.5 * (offsets / sigma[:, None]) ** 2)
+    k = torch.where(apply[:, None], k / k.sum(1, keepdim=True), (offsets == 0).to(x.dtype)).repeat_interleave(c, 0)
+    y = torch.nn.functional.pad(x.reshape(1, b * c, h, w), (radius,) * 4, mode="reflect")
+    y = torch.nn.functional.conv2d(y, k.view(b * c, 1, 1, -1), groups=b * c)
+    y = torch.nn.functional.conv2d(y, k.view(b * c, 1, -1, 1), groups=b * c)
+    return y.view(b, c, h, w).clamp(0.0, 1.0)
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_fused_augment_matches_step_by_step(channels_last):
+    x = torch.rand(8, 3, 20, 24, generator=torch.Generator().manual_seed(3))
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    cfg = AugmentConfig(blur_prob=0.5)
+    fused = augment(x, cfg, torch.Generator().manual_seed(1))
+    reference = _augment_step_by_step(x, cfg, torch.Generator().manual_seed(1))
+    assert torch.allclose(fused, reference, atol=1e-5)
+    assert not torch.equal(fused[0], x[0])
+
 def tiny_train_cfg(**kw):
     base = dict(iters=6, batch_size=4, latent_samples=4, val_every=0, ckpt_every=3, log_every=1,
                 beta_warmup_start=1, beta_warmup_iters=3, schedule_reference_iters=1, augment=AugmentConfig())
     return TrainConfig(**{**base, **kw})
 
 
-def test_resume_continues_the_same_trajectory(tmp_path):
-    whole = train([COLORS], tmp_path / "whole.pt", TINY, tiny_train_cfg(), device="cpu")
-    train([COLORS], tmp_path / "split.pt", TINY, tiny_train_cfg(iters=3), device="cpu")
+@pytest.mark.parametrize("prefetch", [False, True])
+def test_resume_continues_the_same_trajectory(tmp_path, prefetch):
+    # With prefetch the next batch (random crops included) is already made when a checkpoint is written.
+    whole = train([COLORS], tmp_path / "whole.pt", TINY, tiny_train_cfg(prefetch=prefetch), device="cpu")
+    train([COLORS], tmp_path / "split.pt", TINY, tiny_train_cfg(iters=3, prefetch=prefetch), device="cpu")
     resumed = train([COLORS], tmp_path / "split.pt", iters=6, resume=True, device="cpu")
     losses = [r["loss"] for r in whole.history["loss"]]
     assert len(losses) == 6 and len(set(losses)) == 6  # the trajectory moves ...
     assert [r["loss"] for r in resumed.history["loss"]] == losses  # ... and resuming retraces it exactly
     a, b = whole.model.state_dict(), resumed.model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+    if prefetch:  # the same batches as without the background thread
+        plain = train([COLORS], tmp_path / "plain.pt", TINY, tiny_train_cfg(), device="cpu")
+        assert [r["loss"] for r in plain.history["loss"]] == losses
 
 
 def test_training_follows_the_cosine_schedule(tmp_path):
