@@ -110,6 +110,10 @@ class TrainConfig:
     # Frobenius distance of a 20 deg rotation is 0.49) and learned the colors modes far faster than 1.
     lambda_t: float = 4.0
     latent_samples: int = 1000  # M, reparameterised samples of z ~ q(z|y) per training image
+    # Synthetic scenes with landmarks only (not in the paper): this fraction of the training views is drawn among
+    # the views with no landmark in sight (the multimodal ones), on top of those a uniform draw gives anyway.
+    ambiguous_fraction: float = 0.0
+    fragment_fraction: float = 0.0  # ... and this fraction among views that show only a fragment of a landmark
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # Precision of the ResNet during training: "fp32" (the paper), "bf16" (autocast; the MLPs and the loss
     # stay fp32), or "auto" (bf16 where the hardware does it natively, see reloc.device.bf16_is_fast).
@@ -165,6 +169,12 @@ class TrainConfig:
                 raise InputError(f"{where} [{name}]: expected a positive number, got {getattr(self, name)!r}")
         if self.beta_end is not None and not self.beta_end > 0:
             raise InputError(f"{where} [beta_end]: expected a positive number or null, got {self.beta_end!r}")
+        for name in ("ambiguous_fraction", "fragment_fraction"):
+            if not 0 <= getattr(self, name) < 1:
+                raise InputError(f"{where} [{name}]: expected a fraction in [0, 1), got {getattr(self, name)!r}")
+        if self.ambiguous_fraction + self.fragment_fraction >= 1:
+            raise InputError(f"{where} [ambiguous_fraction + fragment_fraction]: expected a sum below 1, got "
+                             f"{self.ambiguous_fraction + self.fragment_fraction!r}")
         if not self.kl_free_nats_per_dim >= 0:
             raise InputError(f"{where} [kl_free_nats_per_dim]: expected >= 0, got {self.kl_free_nats_per_dim!r}")
         if self.lr_schedule not in ("constant", "cosine"):

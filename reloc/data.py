@@ -233,17 +233,42 @@ def _poses_to_tensors(T_B44: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
     return T[:, :3, :3].contiguous(), T[:, :3, 3].contiguous()
 
 
+FRAGMENT_MAX = 0.01  # a landmark under 1 % of the pixels is a "fragment" (benchmarks/ceiling_breakdown.py)
+
+
 class SceneStream:
     """Endless batches of a synthetic scene at fresh random poses (one numpy generator per rank)."""
 
     def __init__(self, scene, cfg: ModelConfig, batch_size: int, *, seed: int, rank: int = 0,
-                 crop_generator: torch.Generator | None = None):
+                 crop_generator: torch.Generator | None = None, ambiguous_fraction: float = 0.0,
+                 fragment_fraction: float = 0.0):
+        if (ambiguous_fraction > 0 or fragment_fraction > 0) and not hasattr(scene, "landmark_fraction"):
+            raise InputError(f"ambiguous_fraction / fragment_fraction: the {scene.name} scene has no landmarks; "
+                             f"use 0")
         self.scene, self.cfg, self.batch_size = scene, cfg, batch_size
         self.rng = np.random.default_rng([seed, rank])
         self.crop_generator = crop_generator
+        self.ambiguous_fraction, self.fragment_fraction = ambiguous_fraction, fragment_fraction
+
+    def _redraw_until(self, T: np.ndarray, accept) -> np.ndarray:
+        for _ in range(1000):  # a scene without such views keeps its last draw
+            if accept(self.scene.landmark_fraction(T)):
+                break
+            T = self.scene.sample_poses(1, self.rng)[0]
+        return T
 
     def next_batch(self) -> Batch:
         poses = self.scene.sample_poses(self.batch_size, self.rng)
+        if self.ambiguous_fraction > 0 or self.fragment_fraction > 0:
+            # Each slot, with these probabilities, is redrawn until it shows no landmark (a multimodal view) or
+            # only a fragment of one (under FRAGMENT_MAX of the pixels); the rest stay uniform. This conditions
+            # on the image, so p(pose | image) stays the scene's own.
+            u = self.rng.random(self.batch_size)
+            for i in range(self.batch_size):
+                if u[i] < self.ambiguous_fraction:
+                    poses[i] = self._redraw_until(poses[i], lambda a: a == 0.0)
+                elif u[i] < self.ambiguous_fraction + self.fragment_fraction:
+                    poses[i] = self._redraw_until(poses[i], lambda a: 0.0 < a < FRAGMENT_MAX)
         images = [self.scene.render(T) for T in poses]
         return Batch(images_to_batch(images, self.cfg, crop_generator=self.crop_generator,
                                      where=f"{self.scene.name} render"), *_poses_to_tensors(poses))
@@ -321,7 +346,8 @@ class SequenceStream:
 
 
 def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: int, rank: int = 0,
-                world_size: int = 1, crop_generator: torch.Generator | None = None):
+                world_size: int = 1, crop_generator: torch.Generator | None = None,
+                ambiguous_fraction: float = 0.0, fragment_fraction: float = 0.0):
     """Training specs -> (stream, normalisation). One synthetic scene, or one or more sequences."""
     if not specs:
         raise InputError("no training data given (--data)")
@@ -329,8 +355,12 @@ def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: in
         if len(specs) != 1:
             raise InputError(f"a synthetic scene trains alone; got {len(specs)} data specs: {', '.join(specs)}")
         scene = open_scene(specs[0])
-        stream = SceneStream(scene, cfg, batch_size, seed=seed, rank=rank, crop_generator=crop_generator)
+        stream = SceneStream(scene, cfg, batch_size, seed=seed, rank=rank, crop_generator=crop_generator,
+                             ambiguous_fraction=ambiguous_fraction, fragment_fraction=fragment_fraction)
         return stream, PoseNormalization.from_bounds(scene.bounds_lo_3, scene.bounds_hi_3)
+    if ambiguous_fraction > 0 or fragment_fraction > 0:
+        raise InputError(f"ambiguous_fraction / fragment_fraction: only for a synthetic scene; use 0 with "
+                         f"{', '.join(specs)}")
     sequences = [open_data(s) for s in specs]
     for spec, seq in zip(specs, sequences, strict=True):
         if len(seq) == 0:

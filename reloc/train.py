@@ -135,7 +135,9 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     crop_gen = gens["crop"] if train_cfg.augment.random_crop else None
     # One data seed for all ranks: the DistributedSampler shares its permutation, scenes mix in the rank.
     stream, normalization = make_stream(data, model_cfg, train_cfg.batch_size, seed=derived_seed(seed, 0, "data"),
-                                        rank=ctx.rank, world_size=ctx.world_size, crop_generator=crop_gen)
+                                        rank=ctx.rank, world_size=ctx.world_size, crop_generator=crop_gen,
+                                        ambiguous_fraction=train_cfg.ambiguous_fraction,
+                                        fragment_fraction=train_cfg.fragment_fraction)
 
     if ckpt is not None:
         model = model_from(ckpt, out)

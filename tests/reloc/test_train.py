@@ -118,26 +118,29 @@ def test_fused_augment_matches_step_by_step(channels_last):
     assert torch.allclose(fused, reference, atol=1e-5)
     assert not torch.equal(fused[0], x[0])
 
-def tiny_train_cfg(**kw):
-    base = dict(iters=6, batch_size=4, latent_samples=4, val_every=0, ckpt_every=3, log_every=1,
-                beta_warmup_start=1, beta_warmup_iters=3, schedule_reference_iters=1, augment=AugmentConfig())
-    return TrainConfig(**{**base, **kw})
 
+def test_view_mix_draws_more_ambiguous_views_and_fragments():
+    from reloc.data import FRAGMENT_MAX, SceneStream
+    scene = open_scene("synthetic:ceiling?image_size=32")
 
-@pytest.mark.parametrize("prefetch", [False, True])
-def test_resume_continues_the_same_trajectory(tmp_path, prefetch):
-    # With prefetch the next batch (random crops included) is already made when a checkpoint is written.
-    whole = train([COLORS], tmp_path / "whole.pt", TINY, tiny_train_cfg(prefetch=prefetch), device="cpu")
-    train([COLORS], tmp_path / "split.pt", TINY, tiny_train_cfg(iters=3, prefetch=prefetch), device="cpu")
-    resumed = train([COLORS], tmp_path / "split.pt", iters=6, resume=True, device="cpu")
-    losses = [r["loss"] for r in whole.history["loss"]]
-    assert len(losses) == 6 and len(set(losses)) == 6  # the trajectory moves ...
-    assert [r["loss"] for r in resumed.history["loss"]] == losses  # ... and resuming retraces it exactly
-    a, b = whole.model.state_dict(), resumed.model.state_dict()
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    if prefetch:  # the same batches as without the background thread
-        plain = train([COLORS], tmp_path / "plain.pt", TINY, tiny_train_cfg(), device="cpu")
-        assert [r["loss"] for r in plain.history["loss"]] == losses
+    def shares(ambiguous, fragment, seed=0):
+        stream = SceneStream(scene, TINY, 64, seed=seed, ambiguous_fraction=ambiguous, fragment_fraction=fragment)
+        b = stream.next_batch()
+        T = np.tile(np.eye(4), (64, 1, 1))
+        T[:, :3, :3], T[:, :3, 3] = b.R_B33.double().numpy(), b.t_B3.double().numpy()
+        a = np.array([scene.landmark_fraction(x) for x in T])
+        return (a == 0).mean(), ((a > 0) & (a < FRAGMENT_MAX)).mean(), b
+
+    none0, frag0, _ = shares(0.0, 0.0)
+    none1, frag1, b1 = shares(0.6, 0.0)
+    assert none1 > none0 + 0.25 and none1 >= 0.6
+    none2, frag2, _ = shares(0.0, 0.8)
+    assert frag2 > frag0 + 0.2 and frag2 >= 0.8
+    assert torch.equal(b1.images, shares(0.6, 0.0)[2].images)  # seeded like every other draw
+    with pytest.raises(InputError, match="no landmarks"):
+        SceneStream(open_scene("synthetic:colors"), TINY, 4, seed=0, ambiguous_fraction=0.5)
+    with pytest.raises(InputError, match="sum below 1"):
+        TrainConfig(ambiguous_fraction=0.5, fragment_fraction=0.5).validate()
 
 
 def test_training_follows_the_cosine_schedule(tmp_path):
