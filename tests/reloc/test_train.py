@@ -143,6 +143,28 @@ def test_view_mix_draws_more_ambiguous_views_and_fragments():
         TrainConfig(ambiguous_fraction=0.5, fragment_fraction=0.5).validate()
 
 
+def tiny_train_cfg(**kw):
+    base = dict(iters=6, batch_size=4, latent_samples=4, val_every=0, ckpt_every=3, log_every=1,
+                beta_warmup_start=1, beta_warmup_iters=3, schedule_reference_iters=1, augment=AugmentConfig())
+    return TrainConfig(**{**base, **kw})
+
+
+@pytest.mark.parametrize("prefetch", [False, True])
+def test_resume_continues_the_same_trajectory(tmp_path, prefetch):
+    # With prefetch the next batch (random crops included) is already made when a checkpoint is written.
+    whole = train([COLORS], tmp_path / "whole.pt", TINY, tiny_train_cfg(prefetch=prefetch), device="cpu")
+    train([COLORS], tmp_path / "split.pt", TINY, tiny_train_cfg(iters=3, prefetch=prefetch), device="cpu")
+    resumed = train([COLORS], tmp_path / "split.pt", iters=6, resume=True, device="cpu")
+    losses = [r["loss"] for r in whole.history["loss"]]
+    assert len(losses) == 6 and len(set(losses)) == 6  # the trajectory moves ...
+    assert [r["loss"] for r in resumed.history["loss"]] == losses  # ... and resuming retraces it exactly
+    a, b = whole.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    if prefetch:  # the same batches as without the background thread
+        plain = train([COLORS], tmp_path / "plain.pt", TINY, tiny_train_cfg(), device="cpu")
+        assert [r["loss"] for r in plain.history["loss"]] == losses
+
+
 def test_training_follows_the_cosine_schedule(tmp_path):
     cfg = tiny_train_cfg(lr_schedule="cosine", lr_warmup_iters=2)
     run = train([COLORS], tmp_path / "run.pt", TINY, cfg, device="cpu")
