@@ -7,7 +7,8 @@ One compiled pass over the particles does the same arithmetic in a few tens of m
 offers these fused loops; the numpy formulations they replace stay in the package (``se3.se3_exp_rows``,
 ``estimate.rotation_groups_numpy``, ...) and the tests check every kernel against them.
 
-All kernels are ``cache=True`` (compiled once per machine, then loaded from ``__pycache__``) and ``nogil``.
+All kernels are ``cache=True`` (compiled once per machine, about 3.5 s in all, then loaded from ``__pycache__``
+in about 0.5 s) and ``nogil``.
 They take and return float64 / int64 arrays and do no I/O.
 """
 
