@@ -99,7 +99,6 @@ def _union_find(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
             parent = pp
 
 
-
 _DENSE_GRID_MAX = 1 << 18  # cells (groups x box) up to which the occupancy grid is a dense array
 
 

@@ -48,14 +48,21 @@ class MotionNoise:
                 math.hypot(sigma_rot, math.radians(self.floor_rot_deg)))
 
 
+def _tangent_noise(N: int, T_prev_cur: np.ndarray | None, noise: MotionNoise,
+                   rng: np.random.Generator) -> np.ndarray:
+    """(6, N) perturbations [rho, phi], one particle per column, scaled by the increment's sigmas."""
+    sigma_trans, sigma_rot = noise.sigmas(T_prev_cur)
+    xi = rng.standard_normal((6, N))
+    xi[:3] *= sigma_trans
+    xi[3:] *= sigma_rot
+    return xi
+
+
 def predict(R_N33: np.ndarray, t_N3: np.ndarray, T_prev_cur: np.ndarray | None, noise: MotionNoise,
             rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """New (R, t) of every particle after one increment (None: no odometry, pure diffusion)."""
     N = len(R_N33)
-    sigma_trans, sigma_rot = noise.sigmas(T_prev_cur)
-    xi = rng.standard_normal((6, N))  # one particle per column
-    xi[:3] *= sigma_trans
-    xi[3:] *= sigma_rot
+    xi = _tangent_noise(N, T_prev_cur, noise, rng)
     if T_prev_cur is None:
         R_inc, t_inc = np.eye(3), np.zeros(3)
     else:
@@ -71,11 +78,7 @@ def predict_numpy(R_N33: np.ndarray, t_N3: np.ndarray, T_prev_cur: np.ndarray | 
                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """:func:`predict` in plain numpy (the same draws from ``rng``): the reference the tests compare with."""
     N = len(R_N33)
-    sigma_trans, sigma_rot = noise.sigmas(T_prev_cur)
-    xi = rng.standard_normal((6, N))
-    xi[:3] *= sigma_trans
-    xi[3:] *= sigma_rot
-    R_xi, t_xi = se3_exp_rows(xi)
+    R_xi, t_xi = se3_exp_rows(_tangent_noise(N, T_prev_cur, noise, rng))
     if T_prev_cur is None:
         return np.matmul(R_N33, R_xi), t_N3 + np.einsum("nij,nj->ni", R_N33, t_xi)
     R_inc, t_inc = T_prev_cur[:3, :3], T_prev_cur[:3, 3]

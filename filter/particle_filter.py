@@ -236,7 +236,7 @@ def _check_samples(R, t, name: str, cfg: FilterConfig) -> tuple[np.ndarray, np.n
     Rf = R.reshape(M, 9)
     if not (np.isfinite(Rf.sum()) and np.isfinite(t.sum())):  # fast path: a finite sum means finite entries
         ok = np.isfinite(Rf).all(axis=1) & np.isfinite(t).all(axis=1)
-        R, t, Rf = R[ok], t[ok], Rf[ok]
+        R, t = R[ok], t[ok]
     if cfg.check_rotations and len(R):
         err, det = rotation_errors(np.ascontiguousarray(R))  # |R^T R - I| and det R of every sample, compiled
         bad = (err > cfg.rotation_tol) | (det < 0)

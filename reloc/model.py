@@ -166,18 +166,23 @@ def mlp(in_dim: int, hidden: int, depth: int, out_dim: int) -> nn.Sequential:
 
 def kl_to_standard_normal(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     """KL(N(mu, diag(exp(logvar))) || N(0, I)) per row, summed over the latent dimensions."""
-    return 0.5 * (mu.square() + logvar.exp() - logvar - 1.0).sum(-1)
+    return kl_per_dim(mu, logvar).sum(-1)
 
 
-def kl_penalty(mu_Bd: torch.Tensor, logvar_Bd: torch.Tensor, free_nats_per_dim: float = 0.0) -> torch.Tensor:
-    """The KL term of the loss: sum over latent dimensions of max(free_nats_per_dim, batch-mean KL_d).
+def kl_per_dim(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """KL(N(mu, diag(exp(logvar))) || N(0, I)) of every latent dimension separately (same shape as mu)."""
+    return 0.5 * (mu.square() + logvar.exp() - logvar - 1.0)
+
+
+def kl_penalty(kl_Bd: torch.Tensor, free_nats_per_dim: float = 0.0) -> torch.Tensor:
+    """The KL term of the loss from per-dimension KLs (B, d): sum over d of max(free_nats_per_dim, batch mean).
 
     With ``free_nats_per_dim`` 0 this is the plain batch-mean KL (the paper's loss). A positive value is the
     "free bits" of Kingma et al. 2016 (IAF paper, section 4): the first nats of every dimension cost nothing,
     so z can carry the few nats that name one of several identical-looking modes even at a beta high enough
     to stop it from carrying the whole pose (the decoder then has to read the fine pose from the image).
     """
-    kl_d = 0.5 * (mu_Bd.square() + logvar_Bd.exp() - logvar_Bd - 1.0).mean(0)
+    kl_d = kl_Bd.mean(0)
     return kl_d.clamp(min=free_nats_per_dim).sum() if free_nats_per_dim > 0 else kl_d.sum()
 
 
@@ -220,9 +225,10 @@ class CVAEPosePosterior(PosePosterior):
         R_hat, t_hat = self.decode(self.features(images), z)
         rot = torch.linalg.matrix_norm(R_hat - R_B33.unsqueeze(1)).mean()  # Frobenius, mean over B and M
         trans = torch.linalg.vector_norm(t_hat - t_n.unsqueeze(1), dim=-1).mean()
-        kl = kl_to_standard_normal(mu, logvar).mean()
+        kl_Bd = kl_per_dim(mu, logvar)
+        kl = kl_Bd.sum(-1).mean()
         beta = cfg.beta_at(step)
-        loss = beta * kl_penalty(mu, logvar, cfg.kl_free_nats_per_dim) + cfg.lambda_r * rot + cfg.lambda_t * trans
+        loss = beta * kl_penalty(kl_Bd, cfg.kl_free_nats_per_dim) + cfg.lambda_r * rot + cfg.lambda_t * trans
         terms = {"kl": kl.detach(), "rot": rot.detach(), "trans": trans.detach(),
                  "beta": torch.tensor(beta)}
         return loss, terms

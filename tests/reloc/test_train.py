@@ -41,13 +41,13 @@ def test_beta_decay_after_warmup():
 
 
 def test_kl_free_bits():
-    from reloc.model import kl_penalty, kl_to_standard_normal
+    from reloc.model import kl_penalty, kl_per_dim, kl_to_standard_normal
     gen = torch.Generator().manual_seed(0)
     mu = (0.2 * torch.randn(16, 4, generator=gen)).requires_grad_()
     logvar = 0.1 * torch.randn(16, 4, generator=gen)
-    assert kl_penalty(mu, logvar).item() == pytest.approx(kl_to_standard_normal(mu, logvar).mean().item())
+    assert kl_penalty(kl_per_dim(mu, logvar)).item() == pytest.approx(kl_to_standard_normal(mu, logvar).mean().item())
     mu.data[:, 0] += 3.0  # dimension 0 now carries ~4.5 nats, the others far below the free 0.75
-    free = kl_penalty(mu, logvar, 0.75)
+    free = kl_penalty(kl_per_dim(mu, logvar), 0.75)
     kl_d = 0.5 * (mu.square() + logvar.exp() - logvar - 1.0).mean(0)
     assert free.item() == pytest.approx(kl_d[0].item() + 3 * 0.75)
     free.backward()
