@@ -86,12 +86,16 @@ def _features(R_N33: np.ndarray, t_N3: np.ndarray, centre_3: np.ndarray, h: floa
 _CHUNK_ROWS = 256  # rows of the kernel matrix per pass: 256 x 256 float32 stays in L2 cache
 
 
-def _row_sums(Q: np.ndarray, G_T: np.ndarray) -> np.ndarray:
-    """sum_j exp(max(q_i . g_j, -80)) for every row, in cache-sized chunks (matmul, clamp, exp, mat-vec)."""
+def _row_sums(Q: np.ndarray, G_T: np.ndarray, A: np.ndarray | None = None) -> np.ndarray:
+    """sum_j exp(max(q_i . g_j, -80)) for every row, in cache-sized chunks (matmul, clamp, exp, mat-vec).
+
+    With an assignment matrix ``A`` (m, K) (one-hot: sample j belongs to cluster k) the sums are taken per
+    cluster instead, (n, K).
+    """
     n, m = len(Q), G_T.shape[1]
-    out = np.empty(n, dtype=np.float32)
+    ones = np.ones(m, dtype=np.float32) if A is None else A
+    out = np.empty((n,) + ones.shape[1:], dtype=np.float32)
     buf = np.empty((min(n, _CHUNK_ROWS), m), dtype=np.float32)
-    ones = np.ones(m, dtype=np.float32)
     for s in range(0, n, _CHUNK_ROWS):
         b = buf[:min(_CHUNK_ROWS, n - s)]
         np.matmul(Q[s:s + _CHUNK_ROWS], G_T, out=b)
@@ -105,21 +109,29 @@ def _row_sums(Q: np.ndarray, G_T: np.ndarray) -> np.ndarray:
     return out.astype(np.float64)
 
 
-def kernel_sums(Q: np.ndarray, G: np.ndarray, n_threads: int = 1) -> np.ndarray:
-    """sum_j exp(q_i . g_j) for query features Q (n, 14) and sample features G (m, 14), float64 (n,)."""
+def kernel_sums(Q: np.ndarray, G: np.ndarray, n_threads: int = 1, A: np.ndarray | None = None) -> np.ndarray:
+    """sum_j exp(q_i . g_j) for query features Q (n, 14) and sample features G (m, 14), float64 (n,);
+    per cluster (n, K) with an assignment matrix ``A`` (m, K)."""
     G_T = np.ascontiguousarray(G.T)
     if n_threads <= 1 or len(Q) < 256:
-        return _row_sums(Q, G_T)
+        return _row_sums(Q, G_T, A)
     chunks = np.array_split(Q, n_threads)
-    futures = [_pool(n_threads).submit(_row_sums, c, G_T) for c in chunks]
+    futures = [_pool(n_threads).submit(_row_sums, c, G_T, A) for c in chunks]
     return np.concatenate([f.result() for f in futures])
 
 
 def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarray, samples_t_M3: np.ndarray,
                    *, bandwidth_trans_m: float, bandwidth_rot_deg: float, outlier_weight: float,
                    rng: np.random.Generator, max_samples: int | None = 256, n_reference: int = 64,
-                   n_threads: int = 1) -> KdeLikelihood:
-    """Normalised KDE likelihood l_i of particles (R_N33, t_N3) given valid samples (M >= 1)."""
+                   n_threads: int = 1, mode_weight_power: float = 1.0, mode_cell_m: float = 0.3,
+                   mode_rot_deg: float = 30.0, mode_min_fraction: float = 0.05) -> KdeLikelihood:
+    """Normalised KDE likelihood l_i of particles (R_N33, t_N3) given valid samples (M >= 1).
+
+    ``mode_weight_power`` alpha < 1 turns on the mode-balanced form (see :func:`_mode_balanced`): the
+    samples are clustered into modes and the weight the network gave each mode enters as
+    (share / largest share) ** alpha; alpha = 1 is the plain KDE, alpha = 0 counts every mode as fully
+    supported.
+    """
     M = len(samples_R_M33)
     if max_samples is not None and M > max_samples:
         keep = rng.choice(M, size=max_samples, replace=False)
@@ -128,6 +140,11 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     h = float(bandwidth_trans_m)
     s = math.radians(bandwidth_rot_deg)
     centre = samples_t_M3.mean(axis=0)
+    if mode_weight_power < 1.0:
+        label_M = _sample_modes(samples_R_M33, samples_t_M3, mode_cell_m, mode_rot_deg)
+        if label_M.max() > 0:
+            return _mode_balanced(R_N33, t_N3, samples_R_M33, samples_t_M3, label_M, centre, h, s,
+                                  outlier_weight, n_threads, mode_weight_power, mode_min_fraction)
     n_ref = min(n_reference, M)
     N = len(R_N33)
     # The features in one compiled pass each (kernels.kde_features; _features is the numpy reference).
@@ -145,3 +162,53 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     # log l = log((1 - eps) p / p_bar + eps): finite even where p = 0 (a particle far from every sample).
     log_l = np.log(sums[:N] * ((1.0 - eps) / p_bar) + eps)
     return KdeLikelihood(log_l_N=log_l, n_samples=M)
+
+
+def _sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: float) -> np.ndarray:
+    """Mode label 0..K-1 of every sample: the clustering of the particle estimate, with equal weights."""
+    from .estimate import rotation_groups, translation_components
+
+    w = np.full(len(R_M33), 1.0 / len(R_M33))
+    group = rotation_groups(R_M33, w, rot_deg)
+    comp = translation_components(t_M3, cell_m, w, 0.0, group)
+    return np.unique(comp, return_inverse=True)[1].reshape(-1)
+
+
+def _mode_balanced(R_N33, t_N3, sR_M33, st_M3, label_M, centre, h, s, eps, n_threads, alpha, min_fraction
+                   ) -> KdeLikelihood:
+    """The mode-balanced likelihood
+
+        l_i = (1 - eps) max_k c_k p_k(x_i) / p_bar_k + eps,   c_k = (pi_k / pi_max) ** alpha * min(1, pi_k / f)
+
+    with p_k the KDE of the samples of mode k alone, p_bar_k its mean value at those samples, pi_k the share
+    of the samples in mode k and f = ``min_fraction``.
+
+    Why: a learned posterior (the paper's CVAE) finds the modes of an ambiguous view far better than it
+    weighs them. On the ceiling the true modes of a view without a landmark render the *same* image, yet the
+    network gives one of them 2-5x the samples of another, and a different one from frame to frame. With
+    the plain KDE that bias moves the belief between modes the image cannot tell apart, and the drop of
+    the tracked mode's likelihood looks like a kidnapping to Augmented MCL, which injects particles at the
+    other modes. With alpha < 1 a particle on any mode the network proposes scores about the same, so what
+    decides between such modes is the odometry and the frames that do tell them apart. Modes holding under
+    ``min_fraction`` of the samples are scaled down, so a few stray samples do not count as a mode.
+    """
+    M = len(sR_M33)
+    K = int(label_M.max()) + 1
+    A = np.zeros((M, K), dtype=np.float32)
+    A[np.arange(M), label_M] = 1.0
+    G = np.empty((M, 14), dtype=np.float32)
+    kde_features(np.ascontiguousarray(sR_M33, dtype=float), np.ascontiguousarray(st_M3, dtype=float),
+                 centre, h, s, False, G, 0)
+    N = len(R_N33)
+    Q = np.empty((N + M, 14), dtype=np.float32)
+    kde_features(np.ascontiguousarray(R_N33, dtype=float), np.ascontiguousarray(t_N3, dtype=float), centre, h, s,
+                 True, Q, 0)
+    Q[N:] = G[:, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 12]]  # every sample as a query: p_bar_k
+    sums = kernel_sums(Q, G, n_threads, A)  # (N + M, K)
+    counts = A.sum(axis=0).astype(np.float64)
+    # p_bar_k: the mean over the samples of mode k of their own mode's KDE (each includes itself, so >= 1).
+    p_bar = np.einsum("mk,mk->k", sums[N:], A) / counts
+    share = counts / M
+    c = (share / share.max()) ** alpha * np.minimum(1.0, share / min_fraction)
+    ratio = (sums[:N] * (c / p_bar)).max(axis=1)
+    return KdeLikelihood(log_l_N=np.log(ratio * (1.0 - eps) + eps), n_samples=M)

@@ -102,9 +102,17 @@ class FilterConfig:
     # learned posterior misses the true mode on runs of similar frames (mode precision ~0.5 on the ceiling);
     # on the tuning sequences (seeds 0-9, with estimate persistence) 0.15 cut the ATE from 0.64 to 0.46 m
     # against 0.05 (0.79 m with neither). The exact posterior needs no floor that high (see the module text).
-    outlier_weight: float = 0.15
+    outlier_weight: float = 0.1
     likelihood_power: float = 0.3  # beta in (0, 1]: weights use l^beta (tempering; see the module docstring)
     kde_max_samples: int | None = 256  # random subset of the samples used by the KDE (None: all; speed)
+    # Mode balancing (measurement.py, _mode_balanced): the samples are clustered into modes (cells of
+    # mode_cell_m, rotations split at mode_rot_deg) and each mode's share of the samples enters the
+    # likelihood as (share / largest share) ** mode_weight_power; 1 = the plain KDE, 0 = every proposed mode
+    # fully supported. Modes under mode_min_fraction of the samples are scaled down.
+    mode_weight_power: float = 0.25
+    mode_cell_m: float = 0.3
+    mode_rot_deg: float = 30.0
+    mode_min_fraction: float = 0.05
     kde_n_reference: int = 64  # samples at which the KDE's own mean density p_bar is estimated
     check_rotations: bool = True  # reject (FilterError) sample rotations that are not rotations
     rotation_tol: float = 1e-2  # max |R^T R - I| accepted by that check
@@ -115,6 +123,11 @@ class FilterConfig:
     alpha_fast: float = 0.3  # rate of the fast running average (~3 frames)
     constant_injection: float = 0.0  # fraction injected every step ("constant" mode; added in "augmented")
     max_injection: float = 0.5  # never replace more than this fraction of the particles in one step
+    # Weight of an injected particle relative to a resampled one (1: every particle 1/N after injection, as in
+    # the book). Below 1 the injected particles must earn their weight over the next frames before they
+    # outweigh the belief they joined: a few frames of a model that has lost the true mode no longer hand the
+    # belief to its wrong modes, at the cost of about log(1/w) / (beta log(1/eps)) frames of recovery.
+    injection_weight: float = 1.0
     # --- resampling
     resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
     resample_backend: str = "numpy"  # "numpy" (vectorised, same draws) | "filterpy" (see resample.py)
@@ -149,14 +162,21 @@ class FilterConfig:
         if self.blas_threads is not None and not (isinstance(self.blas_threads, int) and self.blas_threads >= 1):
             bad("blas_threads", "None or an integer >= 1")
         for name in ("bandwidth_trans_m", "bandwidth_rot_deg", "cluster_cell_m", "cluster_rot_deg",
-                     "converged_trans_std_m", "rotation_tol", "persistence_gate_m", "persistence_gate_deg"):
+                     "converged_trans_std_m", "rotation_tol", "persistence_gate_m", "persistence_gate_deg",
+                     "mode_cell_m", "mode_rot_deg"):
             if not getattr(self, name) > 0:
                 bad(name, "a positive number")
+        if not 0 <= self.mode_weight_power <= 1:
+            bad("mode_weight_power", "a number in [0, 1]")
+        if not 0 < self.mode_min_fraction <= 1:
+            bad("mode_min_fraction", "a number in (0, 1]")
         for name in ("alpha_slow", "alpha_fast", "likelihood_power"):
             if not 0 < getattr(self, name) <= 1:
                 bad(name, "a number in (0, 1]")
         if not 0 < self.outlier_weight < 1:
             bad("outlier_weight", "a number in (0, 1)")
+        if not 0 < self.injection_weight <= 1:
+            bad("injection_weight", "a number in (0, 1]")
         for name in ("constant_injection", "max_injection", "ess_threshold", "hypothesis_min_weight",
                      "converged_weight", "cluster_min_cell_weight", "estimate_persistence"):
             if not 0 <= getattr(self, name) <= 1:
@@ -369,7 +389,9 @@ class ParticleFilter:
             kde = kde_likelihood(R, t, mR, mt, bandwidth_trans_m=c.bandwidth_trans_m,
                                  bandwidth_rot_deg=c.bandwidth_rot_deg, outlier_weight=c.outlier_weight,
                                  rng=self.rng, max_samples=c.kde_max_samples, n_reference=c.kde_n_reference,
-                                 n_threads=c.n_threads)
+                                 n_threads=c.n_threads, mode_weight_power=c.mode_weight_power,
+                                 mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
+                                 mode_min_fraction=c.mode_min_fraction)
             n_used = kde.n_samples
             log_post = log_w + c.likelihood_power * kde.log_l_N
             log_evidence = _logsumexp(log_post)  # log sum_i w_prior_i l_i^beta (log_w is normalised)
@@ -395,10 +417,13 @@ class ParticleFilter:
         if resampled:
             idx = resample_indexes(w, self.rng, c.resample_method, c.resample_backend)
             R, t = R[idx], t[idx]
+            log_w = np.full(N, -math.log(N))
             if n_inj:
                 slots = self.rng.choice(N, size=n_inj, replace=False)
                 R[slots], t[slots] = draw_from_samples(pR, pt, n_inj, self.rng, *self._spread())
-            log_w = np.full(N, -math.log(N))
+                if c.injection_weight < 1.0:
+                    log_w[slots] += math.log(c.injection_weight)
+                    log_w -= _logsumexp(log_w)
         self._ps = ParticleSet(R, t, log_w)
         t5 = clock()
         timings = {"check": t1 - t0, "predict": t2 - t1, "weight": t3 - t2, "estimate": t4 - t3,

@@ -39,7 +39,8 @@ def test_samples_far_from_every_particle_leave_the_belief_unchanged():
     assert _finite(r)
     w = pf.weights()
     np.testing.assert_allclose(w, np.full(500, 1 / 500), rtol=1e-9)  # every l is the floor: no change
-    assert r.mean_likelihood == pytest.approx(0.15 ** 0.3)  # outlier_weight ** likelihood_power
+    cfg = FilterConfig()
+    assert r.mean_likelihood == pytest.approx(cfg.outlier_weight ** cfg.likelihood_power)  # the floor
     assert np.linalg.norm(r.estimate.T_world_cam[:3, 3] - before.t_N3.mean(axis=0)) < 0.05
 
 
@@ -172,7 +173,9 @@ def _switch_frame(persistence: float) -> int | None:
     """First frame whose estimate sits at B, when the evidence drifts slowly from A (first) towards B."""
     A, B = pose(1.0, 2.0, 0.5), pose(3.0, 0.5, 2.0)
     rng = np.random.default_rng(5)
-    pf = ParticleFilter(FilterConfig(n_particles=1000, estimate_persistence=persistence, injection="none"))
+    # The plain KDE (mode_weight_power 1): the test is about the sample shares moving the weights.
+    pf = ParticleFilter(FilterConfig(n_particles=1000, estimate_persistence=persistence, injection="none",
+                                     mode_weight_power=1.0))
     pf.initialize(*oracle_samples(np.stack([A, B]), 400, rng))
     for i in range(60):
         share_a = 0.7 if i < 3 else 0.45  # A leads for three frames, then B is a little better supported

@@ -69,3 +69,63 @@ def test_subsampling_caps_the_samples():
     full = _kde(R, t, sR, st)
     # Same density up to Monte-Carlo noise.
     assert abs(np.exp(out.log_l_N).mean() - np.exp(full.log_l_N).mean()) < 0.25
+
+
+def _naive_mode_balanced(R, t, sR, st, label, alpha, min_fraction):
+    """_mode_balanced pair by pair in float64, from known mode labels."""
+    s = math.radians(S_DEG)
+
+    def p(Rq, tq, Rm, tm):
+        d2 = ((tq[:, None, :] - tm[None]) ** 2).sum(-1)
+        cos = (np.einsum("qij,mij->qm", Rq, Rm) - 1) / 2
+        return np.exp(-d2 / (2 * H * H) - (1 - cos) / (s * s)).sum(axis=1)
+
+    K = label.max() + 1
+    share = np.bincount(label) / len(label)
+    best = np.zeros(len(R))
+    for k in range(K):
+        m = label == k
+        p_bar = p(sR[m], st[m], sR[m], st[m]).mean()
+        c = (share[k] / share.max()) ** alpha * min(1.0, share[k] / min_fraction)
+        best = np.maximum(best, c * p(R, t, sR[m], st[m]) / p_bar)
+    return np.log((1 - EPS) * best + EPS)
+
+
+def _two_mode_samples(share_a, n=400, seed=0):
+    rng = np.random.default_rng(seed)
+    A, B = pose(0.0, 0.0, 0.3), pose(2.0, 1.0, 2.5)
+    k = int(round(share_a * n))
+    Ra, ta = oracle_samples(A[None], k, rng, sigma_t=0.05, sigma_rot_deg=3.0)
+    Rb, tb = oracle_samples(B[None], n - k, rng, sigma_t=0.05, sigma_rot_deg=3.0)
+    label = np.r_[np.zeros(k, int), np.ones(n - k, int)]
+    return np.concatenate([Ra, Rb]), np.concatenate([ta, tb]), label, np.stack([A, B])
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.5])
+def test_mode_balanced_likelihood_matches_naive_computation(alpha):
+    sR, st, label, modes = _two_mode_samples(0.8)
+    rng = np.random.default_rng(1)
+    R, t = draw_from_samples(sR, st, 300, rng, 0.2, 10.0)
+    out = _kde(R, t, sR, st, mode_weight_power=alpha)
+    np.testing.assert_allclose(out.log_l_N, _naive_mode_balanced(R, t, sR, st, label, alpha, 0.05), atol=2e-3)
+
+
+def test_mode_balancing_undoes_the_networks_share_of_each_mode():
+    sR, st, _, modes = _two_mode_samples(0.8)
+    R, t = modes[:, :3, :3], modes[:, :3, 3]
+    plain = np.exp(_kde(R, t, sR, st).log_l_N)
+    assert plain[0] / plain[1] > 3.0  # the plain KDE: 80 % against 20 % of the samples
+    flat = np.exp(_kde(R, t, sR, st, mode_weight_power=0.0).log_l_N)
+    assert flat[0] / flat[1] == pytest.approx(1.0, abs=0.1)
+    half = np.exp(_kde(R, t, sR, st, mode_weight_power=0.5).log_l_N)
+    assert half[0] / half[1] == pytest.approx(2.0, rel=0.15)  # sqrt(0.8 / 0.2)
+
+
+def test_mode_balancing_leaves_a_single_mode_alone_and_discounts_stray_samples():
+    sR, st, _, modes = _two_mode_samples(1.0)
+    rng = np.random.default_rng(2)
+    R, t = draw_from_samples(sR, st, 200, rng, 0.2, 10.0)
+    np.testing.assert_array_equal(_kde(R, t, sR, st, mode_weight_power=0.0).log_l_N, _kde(R, t, sR, st).log_l_N)
+    sR, st, _, modes = _two_mode_samples(0.99)  # 4 stray samples at B: 1 % of the samples, under the 5 %
+    flat = np.exp(_kde(modes[:, :3, :3], modes[:, :3, 3], sR, st, mode_weight_power=0.0).log_l_N)
+    assert flat[1] < 0.3 * flat[0]
