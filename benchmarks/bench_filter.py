@@ -52,6 +52,8 @@ def main() -> int:
     ap.add_argument("--kde-max-samples", type=int, default=FilterConfig.kde_max_samples)
     ap.add_argument("--resample-backend", default="numpy", choices=["numpy", "filterpy"])
     ap.add_argument("--force-resample", action="store_true")
+    ap.add_argument("--mode-weight-power", type=float, default=FilterConfig.mode_weight_power,
+                    help="1 = the plain KDE (no clustering of the samples)")
     args = ap.parse_args()
 
     rng = np.random.default_rng(0)
@@ -60,7 +62,8 @@ def main() -> int:
     G[3, :3, :3] = Rotation.from_euler("z", math.pi).as_matrix()
     inc = _pose(0.5 / 15, 0.0, 0.3 / 15, z=0.0)
     cfg = FilterConfig(n_particles=args.particles, n_threads=args.threads, kde_max_samples=args.kde_max_samples,
-                       resample_backend=args.resample_backend, ess_threshold=1.0 if args.force_resample else 0.5)
+                       resample_backend=args.resample_backend, ess_threshold=1.0 if args.force_resample else 0.5,
+                       mode_weight_power=args.mode_weight_power)
     pf = ParticleFilter(cfg)
     T = _pose(0.4, 0.3, 0.2)
     rows = []
@@ -76,7 +79,8 @@ def main() -> int:
     parts = ["total", "check", "predict", "weight", "estimate", "resample", "cpu (all threads)"]
     print(f"filter update: N = {args.particles}, M = {args.samples} (KDE uses {cfg.kde_max_samples}), "
           f"{args.threads} KDE thread(s), resample backend {args.resample_backend}"
-          f"{', resampling every step' if args.force_resample else ''}; {len(rows)} steps; "
+          f"{', resampling every step' if args.force_resample else ''}, mode_weight_power "
+          f"{cfg.mode_weight_power}; {len(rows)} steps; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print(f"{'part (wall)':<18}{'median':>9}{'p10':>9}{'p90':>9}{'p99':>9}   (ms)")
     for p in parts:

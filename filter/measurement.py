@@ -144,7 +144,7 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
         label_M = _sample_modes(samples_R_M33, samples_t_M3, mode_cell_m, mode_rot_deg)
         if label_M.max() > 0:
             return _mode_balanced(R_N33, t_N3, samples_R_M33, samples_t_M3, label_M, centre, h, s,
-                                  outlier_weight, n_threads, mode_weight_power, mode_min_fraction)
+                                  outlier_weight, n_threads, mode_weight_power, mode_min_fraction, n_reference)
     n_ref = min(n_reference, M)
     N = len(R_N33)
     # The features in one compiled pass each (kernels.kde_features; _features is the numpy reference).
@@ -171,16 +171,18 @@ def _sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: f
     w = np.full(len(R_M33), 1.0 / len(R_M33))
     group = rotation_groups(R_M33, w, rot_deg)
     comp = translation_components(t_M3, cell_m, w, 0.0, group)
-    return np.unique(comp, return_inverse=True)[1].reshape(-1)
+    remap = np.cumsum(np.bincount(comp) > 0) - 1  # labels 0..K-1 in order (np.unique sorts: slower)
+    return remap[comp]
 
 
-def _mode_balanced(R_N33, t_N3, sR_M33, st_M3, label_M, centre, h, s, eps, n_threads, alpha, min_fraction
-                   ) -> KdeLikelihood:
+def _mode_balanced(R_N33, t_N3, sR_M33, st_M3, label_M, centre, h, s, eps, n_threads, alpha, min_fraction,
+                   n_reference) -> KdeLikelihood:
     """The mode-balanced likelihood
 
         l_i = (1 - eps) max_k c_k p_k(x_i) / p_bar_k + eps,   c_k = (pi_k / pi_max) ** alpha * min(1, pi_k / f)
 
-    with p_k the KDE of the samples of mode k alone, p_bar_k its mean value at those samples, pi_k the share
+    with p_k the KDE of the samples of mode k alone, p_bar_k its mean value at those samples (estimated at
+    the first max(16, n_reference pi_k) of them), pi_k the share
     of the samples in mode k and f = ``min_fraction``.
 
     Why: a learned posterior (the paper's CVAE) finds the modes of an ambiguous view far better than it
@@ -196,19 +198,26 @@ def _mode_balanced(R_N33, t_N3, sR_M33, st_M3, label_M, centre, h, s, eps, n_thr
     K = int(label_M.max()) + 1
     A = np.zeros((M, K), dtype=np.float32)
     A[np.arange(M), label_M] = 1.0
+    counts = np.bincount(label_M, minlength=K)
+    # Reference samples for p_bar_k: the first few of every mode (n_reference split by share, >= 16 each).
+    quota = np.minimum(counts, np.maximum(16, np.ceil(n_reference * counts / M).astype(np.int64)))
+    ref = np.concatenate([np.flatnonzero(label_M == k)[:quota[k]] for k in range(K)])
     G = np.empty((M, 14), dtype=np.float32)
     kde_features(np.ascontiguousarray(sR_M33, dtype=float), np.ascontiguousarray(st_M3, dtype=float),
                  centre, h, s, False, G, 0)
     N = len(R_N33)
-    Q = np.empty((N + M, 14), dtype=np.float32)
+    Q = np.empty((N + len(ref), 14), dtype=np.float32)
     kde_features(np.ascontiguousarray(R_N33, dtype=float), np.ascontiguousarray(t_N3, dtype=float), centre, h, s,
                  True, Q, 0)
-    Q[N:] = G[:, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 12]]  # every sample as a query: p_bar_k
-    sums = kernel_sums(Q, G, n_threads, A)  # (N + M, K)
-    counts = A.sum(axis=0).astype(np.float64)
-    # p_bar_k: the mean over the samples of mode k of their own mode's KDE (each includes itself, so >= 1).
-    p_bar = np.einsum("mk,mk->k", sums[N:], A) / counts
+    Q[N:] = G[ref][:, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 12]]  # reference samples as queries
+    sums = kernel_sums(Q, G, n_threads, A)  # (N + refs, K)
+    # p_bar_k: the mean over mode k's reference samples of their own mode's KDE (each includes itself: >= 1).
+    ref_label = label_M[ref]
+    p_bar = np.bincount(ref_label, weights=sums[N + np.arange(len(ref)), ref_label], minlength=K) / quota
     share = counts / M
-    c = (share / share.max()) ** alpha * np.minimum(1.0, share / min_fraction)
-    ratio = (sums[:N] * (c / p_bar)).max(axis=1)
-    return KdeLikelihood(log_l_N=np.log(ratio * (1.0 - eps) + eps), n_samples=M)
+    c = (share / share.max()) ** alpha * np.minimum(1.0, share / min_fraction) * (1.0 - eps) / p_bar
+    # max over the K modes, column by column (a row-wise max over a short axis is slow in numpy).
+    best = sums[:N, 0] * c[0]
+    for k in range(1, K):
+        np.maximum(best, sums[:N, k] * c[k], out=best)
+    return KdeLikelihood(log_l_N=np.log(best + eps), n_samples=M)

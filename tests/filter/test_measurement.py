@@ -85,7 +85,8 @@ def _naive_mode_balanced(R, t, sR, st, label, alpha, min_fraction):
     best = np.zeros(len(R))
     for k in range(K):
         m = label == k
-        p_bar = p(sR[m], st[m], sR[m], st[m]).mean()
+        n_ref = min(m.sum(), max(16, math.ceil(64 * share[k])))  # p_bar_k at the mode's first samples
+        p_bar = p(sR[m][:n_ref], st[m][:n_ref], sR[m], st[m]).mean()
         c = (share[k] / share.max()) ** alpha * min(1.0, share[k] / min_fraction)
         best = np.maximum(best, c * p(R, t, sR[m], st[m]) / p_bar)
     return np.log((1 - EPS) * best + EPS)
