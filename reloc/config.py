@@ -275,3 +275,21 @@ def load_yaml(path: str | Path, model: ModelConfig, train: TrainConfig) -> tuple
     model.validate(f"{path}: model")
     train.validate(f"{path}: train")
     return model, train
+
+
+def load_filter_yaml(path: str | Path, base=None):
+    """A FilterConfig from the overrides in ``path`` (its keys are FilterConfig fields, ``motion`` a mapping
+    of MotionNoise fields), on top of ``base`` or the defaults."""
+    from filter import FilterConfig, FilterError
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read filter config ({exc.strerror})") from exc
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    try:
+        return from_dict(FilterConfig, data, f"{path}: filter", base)
+    except FilterError as exc:  # a value out of range, found by FilterConfig's own checks
+        raise InputError(f"{path}: {exc}") from exc

@@ -22,24 +22,26 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32")
+    p.add_argument("--filter-config", type=Path, default=None,
+                   help="YAML of FilterConfig overrides (--particles wins)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
 
 def run(args) -> int:
-    from filter import FilterConfig
     from sequences.synthetic import make_scene
 
     from ..experiments import KidnapConfig, format_table, kidnap_experiment
     from ..pipeline import LocalizeConfig, write_json
     from ..sources import open_sample_source, scene_overrides_of
+    from . import filter_config
 
     _, model = open_sample_source(args.checkpoint, n=1, seed=args.seed, device=args.device)
     overrides = scene_overrides_of(model, args.scene)
     if args.layout_seed is not None:
         overrides["layout_seed"] = args.layout_seed
     scene = make_scene(args.scene, **overrides)
-    lcfg = LocalizeConfig(n_samples=args.samples, seed=args.seed, filter=FilterConfig(n_particles=args.particles))
+    lcfg = LocalizeConfig(n_samples=args.samples, seed=args.seed, filter=filter_config(args))
     cfg = KidnapConfig(runs=args.runs, frames=args.frames, kidnap_at=args.kidnap_at, first_seed=args.first_seed,
                        localize=lcfg)
 

@@ -19,6 +19,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--tum", type=Path, default=None, help="write the estimated trajectory (TUM format) here")
     p.add_argument("--figure", type=Path, default=None, help="write the summary figure (PNG) here")
     p.add_argument("--particles", type=int, default=2000)
+    p.add_argument("--filter-config", type=Path, default=None,
+                   help="YAML of FilterConfig overrides (e.g. outlier_weight: 0.15; --particles wins)")
     p.add_argument("--samples", type=int, default=1000, help="posterior samples per frame (M)")
     p.add_argument("--proposal", choices=["cvae", "uniform"], default="cvae")
     p.add_argument("--injection", choices=["augmented", "constant", "none"], default="augmented")
@@ -32,15 +34,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from filter import FilterConfig
-
     from ..pipeline import LocalizeConfig, localize, write_outputs
     from ..recording import make_recorder_from_args
     from ..sources import open_localize_sequence, open_sample_source
+    from . import filter_config
 
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, injection=args.injection, seed=args.seed,
-                         filter=FilterConfig(n_particles=args.particles))
+                         filter=filter_config(args))
     samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
                                     precision=args.precision)
     recorder = make_recorder_from_args(args, recording_name=seq.name)
