@@ -20,7 +20,7 @@ their likelihoods as if they were makes the filter overconfident. In the oracle 
 mode take 0.8 of the weight and others drop below 0.01 by Monte-Carlo drift alone (narrower particle clouds
 score higher every frame, and keep scoring higher); with beta = 0.3 and the floors of ``MotionNoise`` every
 mode kept >= 0.13 over 10 seeds, while a landmark view still gives a wrong mode a factor
-(1/outlier_weight)^beta = 1.8 less weight per frame (eps = 0.15; 2.5 with eps = 0.05, which the exact
+(1/outlier_weight)^beta = 2.0 less weight per frame (eps = 0.1; 2.5 with eps = 0.05, which the exact
 posterior of the oracle tests could afford: a learned one misses the true mode for runs of frames).
 The same drift is why particles are seeded at half a bandwidth from the samples rather than a full one
 (``seed_spread_scale``).
@@ -29,7 +29,7 @@ Augmented MCL (Thrun, Burgard, Fox, Probabilistic Robotics, table 8.3): w_slow +
 w_fast += alpha_fast (L - w_fast), inject a fraction max(0, 1 - w_fast / w_slow) (plus
 ``constant_injection``, capped at ``max_injection``). Both averages start at the first frame's L (not at 0
 as in the book, which would need a warm-up). alpha_slow = 0.02 (time constant ~50 frames, ~3 s at 15 Hz),
-alpha_fast = 0.3 (~3 frames): after a kidnapping L falls from ~0.9 to ~0.57 (eps^beta) and particles are injected from
+alpha_fast = 0.3 (~3 frames): after a kidnapping L falls from ~0.9 to ~0.5 (eps^beta) and particles are injected from
 the next frame on; single odd frames move w_fast too little to inject much. A drop of L also happens when a
 measurement eliminates part of a multi-modal belief (a landmark comes into view): injection from the
 proposal then adds particles at the modes the measurement supports, which is harmless.
@@ -98,10 +98,11 @@ class FilterConfig:
     # --- measurement model (KDE of the pose samples)
     bandwidth_trans_m: float = 0.15  # h: std of the Gaussian translation kernel
     bandwidth_rot_deg: float = 8.0  # s: std (small angles) of the chordal rotation kernel
-    # eps in (0, 1): mixture weight of the outlier term; caps a frame's likelihood ratio at ~1/eps. 0.15: a
-    # learned posterior misses the true mode on runs of similar frames (mode precision ~0.5 on the ceiling);
-    # on the tuning sequences (seeds 0-9, with estimate persistence) 0.15 cut the ATE from 0.64 to 0.46 m
-    # against 0.05 (0.79 m with neither). The exact posterior needs no floor that high (see the module text).
+    # eps in (0, 1): mixture weight of the outlier term; caps a frame's likelihood ratio at ~1/eps. A learned
+    # posterior misses the true mode on runs of similar frames (mode precision ~0.5-0.7 on the ceiling). With
+    # the plain KDE 0.15 was best on the tuning sequences (seeds 0-9: ATE 0.46 m against 0.64 m at 0.05);
+    # with mode balancing (below) 0.05-0.15 gave 0.15-0.84 m there, 0.1 the lowest and steadiest over three
+    # filter seeds (0.14-0.15 m), and 0.133 m on seeds 0-39. The exact posterior needs no floor that high.
     outlier_weight: float = 0.1
     likelihood_power: float = 0.3  # beta in (0, 1]: weights use l^beta (tempering; see the module docstring)
     kde_max_samples: int | None = 256  # random subset of the samples used by the KDE (None: all; speed)

@@ -258,15 +258,20 @@ def _coerce(value, hint, where: str):
     raise InputError(f"{where}: expected {hint.__name__}, got {value!r}")
 
 
+def _read_yaml(path: Path, what: str):
+    """The YAML document in ``path`` ({} when empty); unreadable or invalid files are one-line InputErrors."""
+    try:
+        return yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read {what} ({exc.strerror})") from exc
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+
+
 def load_yaml(path: str | Path, model: ModelConfig, train: TrainConfig) -> tuple[ModelConfig, TrainConfig]:
     """Apply the overrides in ``path`` (sections ``model`` and ``train``) on top of the given configs."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read config ({exc.strerror})") from exc
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    data = _read_yaml(path, "config")
     if not isinstance(data, dict) or set(data) - {"model", "train"}:
         extra = sorted(set(data) - {"model", "train"}) if isinstance(data, dict) else [type(data).__name__]
         raise InputError(f"{path}: expected top-level sections 'model' and/or 'train', got {extra}")
@@ -283,12 +288,7 @@ def load_filter_yaml(path: str | Path, base=None):
     from filter import FilterConfig, FilterError
 
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read filter config ({exc.strerror})") from exc
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    data = _read_yaml(path, "filter config")
     try:
         return from_dict(FilterConfig, data, f"{path}: filter", base)
     except FilterError as exc:  # a value out of range, found by FilterConfig's own checks
