@@ -32,6 +32,12 @@ The filter weights particles by l^beta (tempering, see ``particle_filter.py``) a
 mean of l^beta as its "mean likelihood" for Augmented MCL (about 1 while tracking, eps^beta after a
 kidnapping).
 
+Mode balancing (``mode_weight_power`` < 1, the filter's default 0.25): the samples are first clustered into
+modes and each mode gets its own KDE and p_bar, weighted by (its share / the largest share) ** alpha; a
+particle takes the best of its modes. The network's split of the samples between look-alike modes then moves
+the belief much less (see ``_mode_balanced``). It costs one clustering pass of the samples and a per-mode sum
+instead of a plain one (about 0.2 ms of an update).
+
 Speed: with all M = 1000 samples the dense N x M pass (matmul, exp, sum) costs ~2.5 ms on this CPU, more
 than the whole 2 ms budget, so at most ``max_samples`` samples (a uniformly random subset, drawn with the
 filter's generator) enter the KDE: an unbiased estimate of the same density, just noisier (256 samples:

@@ -110,6 +110,12 @@ class TrainConfig:
     # Frobenius distance of a 20 deg rotation is 0.49) and learned the colors modes far faster than 1.
     lambda_t: float = 4.0
     latent_samples: int = 1000  # M, reparameterised samples of z ~ q(z|y) per training image
+    # Prior winner-takes-all term (not in the paper; 0 = the paper's loss): draw prior_wta_samples latents from
+    # N(0, I) per image and add prior_wta_weight x the smallest pose distance among their decodings. The
+    # CVAE trains the decoder on latents from q(z|y), which name the true mode; nothing in its loss makes
+    # *prior* latents, the ones sampled at test time, reach every mode of an ambiguous view. This does.
+    prior_wta_weight: float = 0.0
+    prior_wta_samples: int = 64
     # Synthetic scenes with landmarks only (not in the paper): this fraction of the training views is drawn among
     # the views with no landmark in sight (the multimodal ones), on top of those a uniform draw gives anyway.
     ambiguous_fraction: float = 0.0
@@ -175,6 +181,11 @@ class TrainConfig:
         if self.ambiguous_fraction + self.fragment_fraction >= 1:
             raise InputError(f"{where} [ambiguous_fraction + fragment_fraction]: expected a sum below 1, got "
                              f"{self.ambiguous_fraction + self.fragment_fraction!r}")
+        if not self.prior_wta_weight >= 0:
+            raise InputError(f"{where} [prior_wta_weight]: expected >= 0, got {self.prior_wta_weight!r}")
+        if self.prior_wta_samples < 1:
+            raise InputError(f"{where} [prior_wta_samples]: expected a positive integer, got "
+                             f"{self.prior_wta_samples!r}")
         if not self.kl_free_nats_per_dim >= 0:
             raise InputError(f"{where} [kl_free_nats_per_dim]: expected >= 0, got {self.kl_free_nats_per_dim!r}")
         if self.lr_schedule not in ("constant", "cosine"):

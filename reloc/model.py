@@ -222,7 +222,8 @@ class CVAEPosePosterior(PosePosterior):
         mu, logvar = self.encode(R_B33, t_n)
         eps = torch.randn(mu.shape[0], cfg.latent_samples, mu.shape[1], device=mu.device, generator=generator)
         z = mu.unsqueeze(1) + (0.5 * logvar).exp().unsqueeze(1) * eps  # reparameterised z ~ q(z | y)
-        R_hat, t_hat = self.decode(self.features(images), z)
+        feats = self.features(images)
+        R_hat, t_hat = self.decode(feats, z)
         rot = torch.linalg.matrix_norm(R_hat - R_B33.unsqueeze(1)).mean()  # Frobenius, mean over B and M
         trans = torch.linalg.vector_norm(t_hat - t_n.unsqueeze(1), dim=-1).mean()
         kl_Bd = kl_per_dim(mu, logvar)
@@ -231,6 +232,15 @@ class CVAEPosePosterior(PosePosterior):
         loss = beta * kl_penalty(kl_Bd, cfg.kl_free_nats_per_dim) + cfg.lambda_r * rot + cfg.lambda_t * trans
         terms = {"kl": kl.detach(), "rot": rot.detach(), "trans": trans.detach(),
                  "beta": torch.tensor(beta)}
+        if cfg.prior_wta_weight > 0:  # see TrainConfig.prior_wta_weight
+            z_prior = torch.randn(mu.shape[0], cfg.prior_wta_samples, mu.shape[1], device=mu.device,
+                                  generator=generator)
+            R_p, t_p = self.decode(feats, z_prior)
+            d = (cfg.lambda_r * torch.linalg.matrix_norm(R_p - R_B33.unsqueeze(1))
+                 + cfg.lambda_t * torch.linalg.vector_norm(t_p - t_n.unsqueeze(1), dim=-1))  # (B, K)
+            wta = d.min(dim=1).values.mean()
+            loss = loss + cfg.prior_wta_weight * wta
+            terms["wta"] = wta.detach()
         return loss, terms
 
 from . import baselines as _baselines  # noqa: E402,F401  (registers apr, mdn, wta; imports from this module)

@@ -194,3 +194,27 @@ def test_invalid_model_config_is_named():
         build_model("cvae", ModelConfig(pooling="max"), NORM)
     with pytest.raises(InputError, match="unknown method"):
         build_model("nope", TINY, NORM)
+
+
+def test_prior_wta_term_adds_the_best_prior_decoding_to_the_loss():
+    model = tiny_model().train()
+    images, R, t = torch.rand(3, 3, 16, 16), random_rotations(3), torch.randn(3, 3)
+    kw = dict(step=10, generator=torch.Generator().manual_seed(0))
+    plain, _ = model(images, R, t, cfg=TrainConfig(latent_samples=5), **kw)
+    kw["generator"] = torch.Generator().manual_seed(0)
+    cfg = TrainConfig(latent_samples=5, prior_wta_weight=0.5, prior_wta_samples=7)
+    loss, terms = model(images, R, t, cfg=cfg, **kw)
+    assert set(terms) == {"kl", "rot", "trans", "beta", "wta"}
+    # Same generator: the CVAE part is identical, so the difference is exactly 0.5 x the winner-takes-all term.
+    assert (loss - plain).item() == pytest.approx(0.5 * terms["wta"].item(), rel=1e-5)
+    # The winner is the closest of the 7 prior decodings: recompute it independently.
+    g = torch.Generator().manual_seed(0)
+    torch.randn(3, 5, model.config.latent_dim, generator=g)  # the q(z|y) noise drawn first
+    z = torch.randn(3, 7, model.config.latent_dim, generator=g)
+    with torch.no_grad():
+        R_p, t_p = model.decode(model.features(images), z)
+        d = (cfg.lambda_r * torch.linalg.matrix_norm(R_p - R[:, None])
+             + cfg.lambda_t * torch.linalg.vector_norm(t_p - model.normalize_t(t)[:, None], dim=-1))
+    assert terms["wta"].item() == pytest.approx(d.min(dim=1).values.mean().item(), rel=1e-4)
+    with pytest.raises(InputError, match="prior_wta_samples"):
+        TrainConfig(prior_wta_samples=0).validate()
