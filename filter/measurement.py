@@ -202,28 +202,38 @@ def _mode_balanced(R_N33, t_N3, sR_M33, st_M3, label_M, centre, h, s, eps, n_thr
     """
     M = len(sR_M33)
     K = int(label_M.max()) + 1
-    A = np.zeros((M, K), dtype=np.float32)
-    A[np.arange(M), label_M] = 1.0
     counts = np.bincount(label_M, minlength=K)
     # Reference samples for p_bar_k: the first few of every mode (n_reference split by share, >= 16 each).
     quota = np.minimum(counts, np.maximum(16, np.ceil(n_reference * counts / M).astype(np.int64)))
-    ref = np.concatenate([np.flatnonzero(label_M == k)[:quota[k]] for k in range(K)])
+    order = np.argsort(label_M, kind="stable")  # samples grouped by mode, in their original order
+    rank = np.arange(M) - (np.cumsum(counts) - counts)[label_M[order]]  # position inside its mode
+    ref = order[rank < quota[label_M[order]]]
     G = np.empty((M, 14), dtype=np.float32)
     kde_features(np.ascontiguousarray(sR_M33, dtype=float), np.ascontiguousarray(st_M3, dtype=float),
                  centre, h, s, False, G, 0)
-    N = len(R_N33)
-    Q = np.empty((N + len(ref), 14), dtype=np.float32)
+    # Pass 1, the reference samples against their own mode: p_bar_k (each includes itself, so >= 1).
+    onehot = np.zeros((M, K), dtype=np.float32)
+    onehot[np.arange(M), label_M] = 1.0
+    Q_ref = G[ref][:, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 12]]  # reference samples as queries
+    ref_label = label_M[ref]
+    own = kernel_sums(Q_ref, G, 1, onehot)[np.arange(len(ref)), ref_label]
+    p_bar = np.bincount(ref_label, weights=own, minlength=K) / quota
+    share = counts / M
+    gain = (share / share.max()) ** alpha * np.minimum(1.0, share / min_fraction) * (1.0 - eps) / p_bar
+    # Pass 2, the particles: one weighted column per mode holding at least min_fraction of the samples, and
+    # one column for all the smaller ones together. Those are scattered samples (often single ones), and
+    # their own columns would make the pass cost grow with their number (up to ~40 on a bad frame); summed
+    # in one column they give the same value wherever at most one of them is within reach of a particle.
+    major = np.flatnonzero(share >= min_fraction)
+    column = np.full(K, len(major), dtype=np.int64)
+    column[major] = np.arange(len(major))
+    W = np.zeros((M, len(major) + 1), dtype=np.float32)
+    W[np.arange(M), column[label_M]] = gain[label_M]
+    Q = np.empty((len(R_N33), 14), dtype=np.float32)
     kde_features(np.ascontiguousarray(R_N33, dtype=float), np.ascontiguousarray(t_N3, dtype=float), centre, h, s,
                  True, Q, 0)
-    Q[N:] = G[ref][:, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 12]]  # reference samples as queries
-    sums = kernel_sums(Q, G, n_threads, A)  # (N + refs, K)
-    # p_bar_k: the mean over mode k's reference samples of their own mode's KDE (each includes itself: >= 1).
-    ref_label = label_M[ref]
-    p_bar = np.bincount(ref_label, weights=sums[N + np.arange(len(ref)), ref_label], minlength=K) / quota
-    share = counts / M
-    c = (share / share.max()) ** alpha * np.minimum(1.0, share / min_fraction) * (1.0 - eps) / p_bar
-    # max over the K modes, column by column (a row-wise max over a short axis is slow in numpy).
-    best = sums[:N, 0] * c[0]
-    for k in range(1, K):
-        np.maximum(best, sums[:N, k] * c[k], out=best)
+    sums = kernel_sums(Q, G, n_threads, W)
+    best = sums[:, 0].copy()  # max over the columns, one by one: a row-wise max over a short axis is slow
+    for k in range(1, sums.shape[1]):
+        np.maximum(best, sums[:, k], out=best)
     return KdeLikelihood(log_l_N=np.log(best + eps), n_samples=M)
