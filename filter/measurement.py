@@ -146,17 +146,17 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     h = float(bandwidth_trans_m)
     s = math.radians(bandwidth_rot_deg)
     centre = samples_t_M3.mean(axis=0)
-    if mode_weight_power < 1.0:
-        label_M = _sample_modes(samples_R_M33, samples_t_M3, mode_cell_m, mode_rot_deg)
-        if label_M.max() > 0:
-            return _mode_balanced(R_N33, t_N3, samples_R_M33, samples_t_M3, label_M, centre, h, s,
-                                  outlier_weight, n_threads, mode_weight_power, mode_min_fraction, n_reference)
-    n_ref = min(n_reference, M)
-    N = len(R_N33)
     # The features in one compiled pass each (kernels.kde_features; _features is the numpy reference).
     G = np.empty((M, 14), dtype=np.float32)
     kde_features(np.ascontiguousarray(samples_R_M33, dtype=float), np.ascontiguousarray(samples_t_M3, dtype=float),
                  centre, h, s, False, G, 0)
+    if mode_weight_power < 1.0:
+        label_M = _sample_modes(samples_R_M33, samples_t_M3, mode_cell_m, mode_rot_deg)
+        if label_M.max() > 0:
+            return _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, outlier_weight, n_threads,
+                                  mode_weight_power, mode_min_fraction, n_reference)
+    n_ref = min(n_reference, M)
+    N = len(R_N33)
     Q = np.empty((N + n_ref, 14), dtype=np.float32)
     kde_features(np.ascontiguousarray(R_N33, dtype=float), np.ascontiguousarray(t_N3, dtype=float), centre, h, s,
                  True, Q, 0)
@@ -181,7 +181,7 @@ def _sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: f
     return remap[comp]
 
 
-def _mode_balanced(R_N33, t_N3, sR_M33, st_M3, label_M, centre, h, s, eps, n_threads, alpha, min_fraction,
+def _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, eps, n_threads, alpha, min_fraction,
                    n_reference) -> KdeLikelihood:
     """The mode-balanced likelihood
 
@@ -200,7 +200,7 @@ def _mode_balanced(R_N33, t_N3, sR_M33, st_M3, label_M, centre, h, s, eps, n_thr
     decides between such modes is the odometry and the frames that do tell them apart. Modes holding under
     ``min_fraction`` of the samples are scaled down, so a few stray samples do not count as a mode.
     """
-    M = len(sR_M33)
+    M = len(G)  # G: the samples' kernel features (M, 14)
     K = int(label_M.max()) + 1
     counts = np.bincount(label_M, minlength=K)
     # Reference samples for p_bar_k: the first few of every mode (n_reference split by share, >= 16 each).
@@ -208,9 +208,6 @@ def _mode_balanced(R_N33, t_N3, sR_M33, st_M3, label_M, centre, h, s, eps, n_thr
     order = np.argsort(label_M, kind="stable")  # samples grouped by mode, in their original order
     rank = np.arange(M) - (np.cumsum(counts) - counts)[label_M[order]]  # position inside its mode
     ref = order[rank < quota[label_M[order]]]
-    G = np.empty((M, 14), dtype=np.float32)
-    kde_features(np.ascontiguousarray(sR_M33, dtype=float), np.ascontiguousarray(st_M3, dtype=float),
-                 centre, h, s, False, G, 0)
     # Pass 1, the reference samples against their own mode: p_bar_k (each includes itself, so >= 1).
     onehot = np.zeros((M, K), dtype=np.float32)
     onehot[np.arange(M), label_M] = 1.0

@@ -22,20 +22,17 @@ import math
 import torch
 from torch import nn
 
-from .model import CVAEPosePosterior, PosePosterior, mlp, register_method, relu_linear, rotation_6d_to_matrix
+from .model import (
+    CVAEPosePosterior,
+    PosePosterior,
+    mlp,
+    pose_distance,
+    register_method,
+    relu_linear,
+    rotation_6d_to_matrix,
+)
 
 LOG_SIGMA_RANGE = (-7.0, 0.0)  # clamp on predicted log standard deviations (normalised units / radians)
-
-
-def pose_distance(R_hat: torch.Tensor, t_hat: torch.Tensor, R: torch.Tensor, t_n: torch.Tensor, cfg
-                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """d_pose of hypotheses (B, K, 3, 3), (B, K, 3) against ground truth (B, 3, 3), normalised (B, 3).
-
-    Returns (d, rot, trans), each (B, K): d = lambda_r rot + lambda_t trans.
-    """
-    rot = torch.linalg.matrix_norm(R_hat - R.unsqueeze(1))  # Frobenius
-    trans = torch.linalg.vector_norm(t_hat - t_n.unsqueeze(1), dim=-1)
-    return cfg.lambda_r * rot + cfg.lambda_t * trans, rot, trans
 
 
 def skew(w: torch.Tensor) -> torch.Tensor:

@@ -162,6 +162,17 @@ def mlp(in_dim: int, hidden: int, depth: int, out_dim: int) -> nn.Sequential:
     return nn.Sequential(*layers, nn.Linear(hidden if depth else in_dim, out_dim))
 
 
+def pose_distance(R_hat: torch.Tensor, t_hat: torch.Tensor, R: torch.Tensor, t_n: torch.Tensor, cfg
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """d_pose of hypotheses (B, K, 3, 3), (B, K, 3) against ground truth (B, 3, 3), normalised (B, 3).
+
+    Returns (d, rot, trans), each (B, K): d = lambda_r rot + lambda_t trans.
+    """
+    rot = torch.linalg.matrix_norm(R_hat - R.unsqueeze(1))  # Frobenius
+    trans = torch.linalg.vector_norm(t_hat - t_n.unsqueeze(1), dim=-1)
+    return cfg.lambda_r * rot + cfg.lambda_t * trans, rot, trans
+
+
 # --- the CVAE ----------------------------------------------------------------------------------------------
 
 def kl_to_standard_normal(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -224,8 +235,8 @@ class CVAEPosePosterior(PosePosterior):
         z = mu.unsqueeze(1) + (0.5 * logvar).exp().unsqueeze(1) * eps  # reparameterised z ~ q(z | y)
         feats = self.features(images)
         R_hat, t_hat = self.decode(feats, z)
-        rot = torch.linalg.matrix_norm(R_hat - R_B33.unsqueeze(1)).mean()  # Frobenius, mean over B and M
-        trans = torch.linalg.vector_norm(t_hat - t_n.unsqueeze(1), dim=-1).mean()
+        _, rot_BM, trans_BM = pose_distance(R_hat, t_hat, R_B33, t_n, cfg)
+        rot, trans = rot_BM.mean(), trans_BM.mean()  # Frobenius and Euclidean, mean over B and M
         kl_Bd = kl_per_dim(mu, logvar)
         kl = kl_Bd.sum(-1).mean()
         beta = cfg.beta_at(step)
@@ -235,9 +246,7 @@ class CVAEPosePosterior(PosePosterior):
         if cfg.prior_wta_weight > 0:  # see TrainConfig.prior_wta_weight
             z_prior = torch.randn(mu.shape[0], cfg.prior_wta_samples, mu.shape[1], device=mu.device,
                                   generator=generator)
-            R_p, t_p = self.decode(feats, z_prior)
-            d = (cfg.lambda_r * torch.linalg.matrix_norm(R_p - R_B33.unsqueeze(1))
-                 + cfg.lambda_t * torch.linalg.vector_norm(t_p - t_n.unsqueeze(1), dim=-1))  # (B, K)
+            d, _, _ = pose_distance(*self.decode(feats, z_prior), R_B33, t_n, cfg)  # (B, K)
             wta = d.min(dim=1).values.mean()
             loss = loss + cfg.prior_wta_weight * wta
             terms["wta"] = wta.detach()
