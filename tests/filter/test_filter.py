@@ -195,3 +195,18 @@ def test_the_estimate_keeps_its_hypothesis_until_another_clearly_outweighs_it():
     jumpy, persistent = _switch_frame(0.0), _switch_frame(0.5)
     assert jumpy is not None and persistent is not None  # both end up at B, the better supported mode ...
     assert persistent >= jumpy + 8  # ... the persistent one only once B weighs twice as much as A (19 vs 32)
+
+
+@pytest.mark.parametrize("weight", [1.0, 0.25])
+def test_injected_particles_start_at_injection_weight_relative_to_the_others(weight):
+    pf, rng = _filter(injection="constant", constant_injection=0.2, injection_weight=weight)
+    far = oracle_samples(pose(3.0, -2.0, 1.0)[None], 200, rng)  # the proposal: somewhere else entirely
+    r = pf.step(np.eye(4), *oracle_samples(MODE[None], 200, rng), *far)
+    assert r.n_injected == 100 and r.resampled
+    ps = pf.particles
+    w = ps.weights()
+    injected = np.linalg.norm(ps.t_N3 - far[1].mean(axis=0), axis=1) < 1.0
+    assert injected.sum() == 100
+    np.testing.assert_allclose(w[injected], weight * w[~injected][0], rtol=1e-9)
+    np.testing.assert_allclose(w[~injected], w[~injected][0], rtol=1e-9)
+    assert w.sum() == pytest.approx(1.0)
