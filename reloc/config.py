@@ -30,6 +30,7 @@ from .errors import InputError
 
 PRESETS = ("paper", "cpu")
 PRECISIONS = ("fp32", "bf16", "auto")  # inference precision of the backbone, see reloc.sampling
+DEFAULT_REFINE_TEMPERATURE = 0.5  # of the latent chain when refine_steps > 0 (reloc.sampling; 0.5 vs 1 in README)
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from sequences.atomic import atomic_output
 from sequences.base import Frame
 
 from . import metrics
+from .config import DEFAULT_REFINE_TEMPERATURE
 from .errors import InputError
 from .model import PosePosterior
 from .sampling import prepare_images, sample_tensors
@@ -52,7 +53,8 @@ def _batches(frames: Iterable[Frame], size: int):
 
 def evaluate(model: PosePosterior, frames: Iterable[Frame], *, n: int = 1000, gamma: float = 0.1,
              batch_size: int = 16, precision: str = "fp32", seed: int = 0, progress: bool = False,
-             total: int | None = None) -> EvalResult:
+             total: int | None = None, refine_steps: int = 0,
+             refine_temperature: float = DEFAULT_REFINE_TEMPERATURE) -> EvalResult:
     """Draw ``n`` samples per frame and score them against the frame's ground truth (and true modes)."""
     if not 0 < gamma <= 1:
         raise InputError(f"gamma must be a fraction in (0, 1], got {gamma}")
@@ -63,7 +65,8 @@ def evaluate(model: PosePosterior, frames: Iterable[Frame], *, n: int = 1000, ga
     bar = tqdm(total=total, desc="evaluate", unit="img", disable=not progress, leave=False)
     for batch in _batches(frames, batch_size):
         x = prepare_images([f.image for f in batch], model.config, device)
-        R, t = sample_tensors(model, x, n, precision=precision, generator=generator)
+        R, t = sample_tensors(model, x, n, precision=precision, generator=generator, refine_steps=refine_steps,
+                              refine_temperature=refine_temperature)
         R, t = R.cpu().double().numpy(), t.cpu().double().numpy()
         for frame, R_N33, t_N3 in zip(batch, R, t, strict=True):
             R_gt, t_gt = frame.T_world_cam[:3, :3], frame.T_world_cam[:3, 3]
@@ -85,9 +88,10 @@ def evaluate(model: PosePosterior, frames: Iterable[Frame], *, n: int = 1000, ga
                       float(np.mean(precision_scores)) if coverage else None)
 
 
-def write_json(result: EvalResult, path: str | Path) -> None:
+def write_json(result: EvalResult, path: str | Path, extra: dict | None = None) -> None:
+    """The result's dict (plus ``extra`` keys, e.g. how the samples were drawn), written atomically."""
     with atomic_output(path) as tmp:
-        tmp.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        tmp.write_text(json.dumps({**result.to_dict(), **(extra or {})}, indent=2) + "\n")
 
 
 def format_table(result: EvalResult) -> str:

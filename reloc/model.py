@@ -116,6 +116,11 @@ class PosePosterior(nn.Module):
                              ) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, F) features -> (R_BN33, t_BN3) with translations in the *normalised* frame."""
 
+    def refine(self, feats_BF: torch.Tensor, R_BN33: torch.Tensor, t_n_BN3: torch.Tensor, steps: int,
+               temperature: float, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latent refinement of samples (see CVAEPosePosterior.refine); only a CVAE has the encoder it needs."""
+        raise InputError(f"latent refinement needs a cvae checkpoint; this one is {self.method!r}")
+
     def sample(self, images: torch.Tensor, n: int, generator: torch.Generator | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """Images (B, 3, H, W) in [0, 1] -> n posterior samples each: R_BN33, t_BN3 in world units."""
@@ -227,6 +232,27 @@ class CVAEPosePosterior(PosePosterior):
         z = torch.randn(feats_BF.shape[0], n, self.config.latent_dim, device=feats_BF.device,
                         generator=generator)
         return self.decode(feats_BF.float(), z)
+
+    def refine(self, feats_BF, R_BN33, t_n_BN3, steps, temperature, generator=None):
+        """``steps`` rounds of z ~ q(z | y) (its spread scaled by ``temperature``), then y = f(z, x).
+
+        Sampling z from the N(0, I) prior reaches latents that training never decoded for this image: the
+        encoder q(z | y) sees only the pose, so for a view with K true modes it trains K blobs of latent
+        space, and a prior draw between them decodes to a blend of modes (on the ceiling's no-landmark
+        views, 80-90 % of plain samples lie off every mode). Passing each sample back through the encoder
+        and decoding again is the Markov chain of Rezende et al. (2014, sec. 5) for a VAE's missing data:
+        it moves the latents into the regions training filled. ``temperature`` 1 is that chain; lower
+        values sharpen the modes, 0 iterates the encoder's mean.
+        """
+        R, t_n = R_BN33, t_n_BN3
+        for _ in range(steps):
+            mu, logvar = self.encode(R, t_n)
+            z = mu
+            if temperature > 0:
+                eps = torch.randn(mu.shape, device=mu.device, dtype=mu.dtype, generator=generator)
+                z = mu + temperature * (0.5 * logvar).exp() * eps
+            R, t_n = self.decode(feats_BF, z)
+        return R, t_n
 
     def forward(self, images, R_B33, t_B3, *, step, cfg, generator=None):
         t_n = self.normalize_t(t_B3)

@@ -34,6 +34,8 @@ INJECTIONS = ("augmented", "constant", "none")
 @dataclass
 class LocalizeConfig:
     n_samples: int = 1000  # M: posterior samples drawn per frame (measurement and proposal)
+    refine_steps: int = 0  # rounds of the CVAE latent chain after the prior draws (reloc.sampling; 0 = paper)
+    refine_temperature: float = 0.5  # = reloc.config.DEFAULT_REFINE_TEMPERATURE
     proposal: str = "cvae"  # where seeds and re-injected particles come from: "cvae" | "uniform"
     injection: str = "augmented"  # "augmented" (Augmented MCL) | "constant" | "none"
     seed: int = 0  # seeds the filter, the uniform proposal and the posterior's latents
@@ -58,13 +60,18 @@ class LocalizeConfig:
 class SampleSource:
     """Pose samples of a frame's image from a posterior model, cached by frame index."""
 
-    def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = True):
-        from .sampling import sample  # torch-heavy; imported here so the filter path stays light
+    def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = True,
+                 refine_steps: int = 0, refine_temperature: float | None = None):
+        from .config import DEFAULT_REFINE_TEMPERATURE
+        from .sampling import check_refine, sample  # torch-heavy; imported here so the filter path stays light
 
         self._sample = sample
         self.model = model
         self.n = n
         self.precision = precision
+        self.refine_steps = refine_steps
+        self.refine_temperature = DEFAULT_REFINE_TEMPERATURE if refine_temperature is None else refine_temperature
+        check_refine(self.refine_steps, self.refine_temperature)
         device = next(model.parameters()).device
         self.generator = torch.Generator(device=device).manual_seed(seed)
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = {} if cache else None
@@ -72,7 +79,8 @@ class SampleSource:
     def __call__(self, index: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         if self._cache is not None and index in self._cache:
             return self._cache[index]
-        R, t = self._sample(self.model, frame.image, self.n, precision=self.precision, generator=self.generator)
+        R, t = self._sample(self.model, frame.image, self.n, precision=self.precision, generator=self.generator,
+                            refine_steps=self.refine_steps, refine_temperature=self.refine_temperature)
         out = (R[0], t[0])
         if self._cache is not None:
             self._cache[index] = out

@@ -8,6 +8,10 @@ copy beats autocast, which re-casts every weight on every call); the small decod
 translations keep their precision. ``"auto"`` picks bf16 only where the hardware does bf16 natively *and*
 the checkpoint records that bf16 matched fp32 recall within 0.01 on its validation set (the trainer
 measures this at the end of training and stores the decision).
+
+``refine_steps`` > 0 (``--refine-steps`` in the CLI) follows the plain prior draws with a few rounds of the
+CVAE's latent chain, z ~ q(z | y), y = f(z, x) (``CVAEPosePosterior.refine``): fewer samples between the
+modes of an ambiguous view. It is an addition to the paper, off by default.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import weakref
 import numpy as np
 import torch
 
-from .config import PRECISIONS, ModelConfig
+from .config import DEFAULT_REFINE_TEMPERATURE, PRECISIONS, ModelConfig
 from .data import images_to_batch, to_float
 from .device import bf16_is_fast
 from .errors import InputError
@@ -71,12 +75,25 @@ def prepare_images(images, cfg: ModelConfig, device: torch.device) -> torch.Tens
     return to_float(images_to_batch(list(images), cfg), device)
 
 
+def check_refine(steps: int, temperature: float) -> None:
+    if int(steps) != steps or steps < 0:
+        raise InputError(f"--refine-steps must be a whole number >= 0, got {steps}")
+    if not temperature >= 0:
+        raise InputError(f"--refine-temperature must be >= 0, got {temperature}")
+
+
 @torch.inference_mode()
 def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: str = "fp32",
-                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Prepared batch (B, 3, S, S) -> R_BN33, t_BN3 (world units) as float32 tensors on the model's device."""
+                   generator: torch.Generator | None = None, refine_steps: int = 0,
+                   refine_temperature: float = DEFAULT_REFINE_TEMPERATURE) -> tuple[torch.Tensor, torch.Tensor]:
+    """Prepared batch (B, 3, S, S) -> R_BN33, t_BN3 (world units) as float32 tensors on the model's device.
+
+    ``refine_steps`` > 0 passes the prior samples through that many rounds of the CVAE's latent chain
+    (``CVAEPosePosterior.refine``); 0 is the paper's plain sampling.
+    """
     if n < 1:
         raise InputError(f"number of samples must be positive, got {n}")
+    check_refine(refine_steps, refine_temperature)
     model.eval()
     x = x.contiguous(memory_format=torch.channels_last)
     if resolve_precision(precision, model) == "bf16":
@@ -84,20 +101,25 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
     else:
         feats = _inference_features(model, torch.float32)(x)
     R, t_n = model.sample_from_features(feats, n, generator)
+    if refine_steps:
+        R, t_n = model.refine(feats.float(), R, t_n, int(refine_steps), refine_temperature, generator)
     return R, model.denormalize_t(t_n)
 
 
 def sample(model: PosePosterior, images, n: int = 1000, *, precision: str = "fp32",
-           generator: torch.Generator | None = None):
+           generator: torch.Generator | None = None, refine_steps: int = 0,
+           refine_temperature: float = DEFAULT_REFINE_TEMPERATURE):
     """n posterior samples of T_world_cam for each image.
 
     ``images``: one uint8 (H, W, 3) RGB image, a list or (B, H, W, 3) array of them, or a prepared float
     tensor (B, 3, S, S). Returns rotations (B, n, 3, 3) and translations (B, n, 3) in world units: float64
     numpy arrays for numpy input, float32 tensors on the model's device for tensor input.
+    ``refine_steps``/``refine_temperature``: see :func:`sample_tensors`.
     """
     device = next(model.parameters()).device
     x = prepare_images(images, model.config, device)
-    R, t = sample_tensors(model, x, n, precision=precision, generator=generator)
+    R, t = sample_tensors(model, x, n, precision=precision, generator=generator, refine_steps=refine_steps,
+                          refine_temperature=refine_temperature)
     if isinstance(images, torch.Tensor):
         return R, t
     return R.cpu().double().numpy(), t.cpu().double().numpy()

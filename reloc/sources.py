@@ -33,7 +33,7 @@ def open_localize_sequence(spec: str):
 
 
 def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "auto", precision: str = "fp32",
-                       model=None):
+                       model=None, refine_steps: int = 0, refine_temperature: float | None = None):
     """``oracle`` (a synthetic sequence's exact posterior) or a checkpoint's model, as a SampleSource.
 
     Pass ``model`` to reuse one already loaded from that checkpoint.
@@ -41,6 +41,8 @@ def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "aut
     from .pipeline import OracleSamples, SampleSource
 
     if checkpoint == "oracle":
+        if refine_steps:
+            raise InputError("--refine-steps needs a cvae checkpoint; the oracle has no latent space")
         return OracleSamples(n, seed=seed), None
     from .checkpoint import load_checkpoint
     from .device import resolve_device
@@ -48,7 +50,8 @@ def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "aut
 
     if model is None:
         model = load_checkpoint(checkpoint, resolve_device(device))
-    return SampleSource(model, n, seed=seed, precision=resolve_precision(precision, model)), model
+    return SampleSource(model, n, seed=seed, precision=resolve_precision(precision, model),
+                        refine_steps=refine_steps, refine_temperature=refine_temperature), model
 
 
 def scene_overrides_of(model, scene_name: str) -> dict:

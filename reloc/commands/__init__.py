@@ -7,6 +7,18 @@ Command modules only parse arguments and call library functions; they never hold
 COMMANDS = ["scene", "info", "train", "evaluate", "sample", "localize", "kidnap", "demo", "bench"]
 
 
+def add_sampling_args(p) -> None:
+    """``--precision``, ``--refine-steps``, ``--refine-temperature``: how posterior samples are drawn."""
+    from ..config import DEFAULT_REFINE_TEMPERATURE, PRECISIONS
+
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32", help="backbone precision (auto: bf16 where "
+                   "native and validated for the checkpoint)")
+    p.add_argument("--refine-steps", type=int, default=0, help="rounds of the CVAE latent chain z ~ q(z|y), "
+                   "y = f(z, x) after the prior draws (0: the paper's plain sampling)")
+    p.add_argument("--refine-temperature", type=float, default=DEFAULT_REFINE_TEMPERATURE,
+                   help="scale of q(z|y)'s spread in the chain (1: the chain itself; 0: its mean)")
+
+
 def filter_config(args):
     """The FilterConfig of ``localize`` / ``kidnap``: defaults, then ``--filter-config``, then ``--particles``."""
     from dataclasses import replace

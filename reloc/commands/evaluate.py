@@ -7,8 +7,9 @@ from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    from reloc.config import PRECISIONS
     from reloc.device import DEVICE_CHOICES
+
+    from . import add_sampling_args
 
     p = sub.add_parser("evaluate", help="evaluate a checkpoint (recall at 0.1 m/10, 0.2 m/15, 0.3 m/20 deg)")
     p.add_argument("--checkpoint", required=True, type=Path)
@@ -21,7 +22,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto")
-    p.add_argument("--precision", choices=PRECISIONS, default="fp32")
+    add_sampling_args(p)
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -35,8 +36,11 @@ def run(args) -> int:
     model = load_checkpoint(args.checkpoint, resolve_device(args.device))
     frames = open_eval_data(args.data)
     result = evaluate(model, frames, n=args.n, gamma=args.gamma, batch_size=args.batch_size,
-                      precision=args.precision, seed=args.seed, progress=not args.no_progress, total=len(frames))
-    write_json(result, args.json)
+                      precision=args.precision, seed=args.seed, progress=not args.no_progress, total=len(frames),
+                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature)
+    write_json(result, args.json, extra={"sampling": {
+        "n": args.n, "precision": args.precision, "seed": args.seed, "refine_steps": args.refine_steps,
+        "refine_temperature": args.refine_temperature}})
     print(format_table(result))
     print(f"wrote {args.json}")
     return 0

@@ -7,6 +7,8 @@ from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
+    from . import add_sampling_args
+
     p = sub.add_parser("kidnap", help="kidnapped-robot experiment: CVAE vs uniform vs no injection")
     p.add_argument("--checkpoint", required=True, help="a trained model, or 'oracle' (exact posterior)")
     p.add_argument("--scene", choices=["ceiling", "colors"], default="ceiling")
@@ -21,9 +23,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
-    p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32")
     p.add_argument("--filter-config", type=Path, default=None,
                    help="YAML of FilterConfig overrides (--particles wins)")
+    add_sampling_args(p)
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -41,13 +43,15 @@ def run(args) -> int:
     if args.layout_seed is not None:
         overrides["layout_seed"] = args.layout_seed
     scene = make_scene(args.scene, **overrides)
-    lcfg = LocalizeConfig(n_samples=args.samples, seed=args.seed, filter=filter_config(args))
+    lcfg = LocalizeConfig(n_samples=args.samples, seed=args.seed, refine_steps=args.refine_steps,
+                          refine_temperature=args.refine_temperature, filter=filter_config(args))
     cfg = KidnapConfig(runs=args.runs, frames=args.frames, kidnap_at=args.kidnap_at, first_seed=args.first_seed,
                        localize=lcfg)
 
     def make_samples(r: int):
         return open_sample_source(args.checkpoint, n=args.samples, seed=args.seed + r, device=args.device,
-                                  precision=args.precision, model=model)[0]
+                                  precision=args.precision, model=model, refine_steps=lcfg.refine_steps,
+                                  refine_temperature=lcfg.refine_temperature)[0]
 
     result = kidnap_experiment(scene, make_samples, cfg, progress=not args.no_progress)
     result["checkpoint"] = args.checkpoint

@@ -8,6 +8,7 @@ from pathlib import Path
 
 def add_parser(sub) -> argparse.ArgumentParser:
     from ..recording import add_rerun_args
+    from . import add_sampling_args
 
     p = sub.add_parser("localize", help="particle-filter localization over a sequence")
     p.add_argument("--checkpoint", required=True,
@@ -27,7 +28,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=None, help="only the first N frames")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
-    p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32")
+    add_sampling_args(p)
     p.add_argument("--no-progress", action="store_true")
     add_rerun_args(p)
     return p
@@ -41,9 +42,11 @@ def run(args) -> int:
 
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, injection=args.injection, seed=args.seed,
+                         refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
                          filter=filter_config(args))
     samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
-                                    precision=args.precision)
+                                    precision=args.precision, refine_steps=cfg.refine_steps,
+                                    refine_temperature=cfg.refine_temperature)
     recorder = make_recorder_from_args(args, recording_name=seq.name)
     with recorder:
         log_scene(recorder, seq)

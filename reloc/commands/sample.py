@@ -7,8 +7,9 @@ from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    from reloc.config import PRECISIONS
     from reloc.device import DEVICE_CHOICES
+
+    from . import add_sampling_args
 
     p = sub.add_parser("sample", help="sample the pose posterior of one image")
     p.add_argument("--checkpoint", required=True, type=Path)
@@ -22,7 +23,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--axes", default="x,y", help="axes to plot: x, y, z (m), yaw (deg); default x,y")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto")
-    p.add_argument("--precision", choices=PRECISIONS, default="fp32")
+    add_sampling_args(p)
     return p
 
 
@@ -48,7 +49,8 @@ def run(args) -> int:
     device = resolve_device(args.device)
     model = load_checkpoint(args.checkpoint, device)
     generator = torch.Generator(device=device).manual_seed(args.seed)
-    R, t = sample(model, image, args.n, precision=args.precision, generator=generator)
+    R, t = sample(model, image, args.n, precision=args.precision, generator=generator,
+                  refine_steps=args.refine_steps, refine_temperature=args.refine_temperature)
     save_samples(args.out, R[0], t[0], T_gt_44=T_gt, true_modes_N44=modes)
     print(f"wrote {args.n} samples to {args.out}")
     if args.plot:

@@ -56,7 +56,9 @@ def test_evaluate_writes_exactly_the_documented_json(trained, capsys):
                  "--n", "50", "--gamma", "0.2", "--device", "cpu", "--no-progress"]) == 0
     result = json.loads(out.read_text())
     assert set(result) == {"recall", "gamma", "median_translation_m", "median_rotation_deg", "n_images",
-                           "mode_coverage", "mode_precision"}
+                           "mode_coverage", "mode_precision", "sampling"}
+    assert result["sampling"] == {"n": 50, "precision": "fp32", "seed": 0, "refine_steps": 0,
+                                  "refine_temperature": 0.5}
     assert set(result["recall"]) == {"0.1m_10deg", "0.2m_15deg", "0.3m_20deg"}
     assert result["gamma"] == 0.2 and result["n_images"] == 6
     assert all(0 <= v <= 1 for v in result["recall"].values())
@@ -82,6 +84,17 @@ def test_sample_from_an_image_file(trained, tmp_path):
     assert set(np.load(tmp_path / "s.npz")) == {"R_N33", "t_N3"}
 
 
+def test_sample_with_latent_refinement(trained, tmp_path):
+    out = tmp_path / "s.npz"
+    args = ["sample", "--checkpoint", str(trained / "m.pt"), "--data", COLORS + "&n=3", "--n", "30", "--out",
+            str(out), "--device", "cpu"]
+    assert main(args) == 0
+    plain = np.load(out)["t_N3"]
+    assert main(args + ["--refine-steps", "2", "--refine-temperature", "0"]) == 0
+    refined = np.load(out)["t_N3"]
+    assert refined.shape == plain.shape and np.isfinite(refined).all() and not np.allclose(refined, plain)
+
+
 @pytest.mark.parametrize("argv, message", [
     (["evaluate", "--checkpoint", "{d}/eval.json", "--data", COLORS, "--json", "{d}/x.json"], "not a torch"),
     (["evaluate", "--checkpoint", "{d}/none.pt", "--data", COLORS, "--json", "{d}/x.json"], "not found"),
@@ -89,6 +102,8 @@ def test_sample_from_an_image_file(trained, tmp_path):
     (["sample", "--checkpoint", "{d}/m.pt", "--data", COLORS, "--out", "{d}/x.npz", "--plot", "{d}/p.png",
       "--axes", "roll"], "--axes"),
     (["train", "--data", COLORS, "--out", "{d}/y.pt", "--config", "{d}/bad.yaml"], "unknown key"),
+    (["evaluate", "--checkpoint", "{d}/m.pt", "--data", COLORS, "--json", "{d}/x.json", "--refine-steps", "-2"],
+     "--refine-steps must be a whole number >= 0"),
     (["train", "--data", COLORS, "--out", "{d}/m.pt", "--resume", "--seed", "3"], "keeps the configuration"),
 ])
 def test_bad_input_gives_one_error_line(trained, capsys, argv, message):

@@ -218,3 +218,40 @@ def test_prior_wta_term_adds_the_best_prior_decoding_to_the_loss():
     assert terms["wta"].item() == pytest.approx(d.min(dim=1).values.mean().item(), rel=1e-4)
     with pytest.raises(InputError, match="prior_wta_samples"):
         TrainConfig(prior_wta_samples=0).validate()
+
+
+def test_latent_refinement_decodes_the_encoders_latents_of_the_prior_samples():
+    model = tiny_model().eval()
+    images = np.random.default_rng(1).integers(0, 255, (2, 16, 16, 3), dtype=np.uint8)
+    plain = sample(model, images, 40, generator=torch.Generator().manual_seed(5))
+    same = sample(model, images, 40, generator=torch.Generator().manual_seed(5), refine_steps=0)
+    np.testing.assert_array_equal(plain[1], same[1])
+    # Temperature 0: one step decodes exactly the encoder's mean of each plain sample.
+    R1, t1 = sample(model, images, 40, generator=torch.Generator().manual_seed(5), refine_steps=1,
+                    refine_temperature=0.0)
+    with torch.no_grad():
+        x = torch.tensor(images).permute(0, 3, 1, 2).float() / 255
+        feats = model.features(x)
+        R0 = torch.tensor(plain[0], dtype=torch.float32)
+        t0 = model.normalize_t(torch.tensor(plain[1], dtype=torch.float32))
+        mu, _ = model.encode(R0, t0)
+        R_ref, t_ref = model.decode(feats, mu)
+    np.testing.assert_allclose(R1, R_ref.double().numpy(), atol=1e-4)
+    np.testing.assert_allclose(t1, model.denormalize_t(t_ref).double().numpy(), atol=1e-4)
+    # With a temperature the chain draws from q(z|y): other samples, still from this generator alone.
+    a = sample(model, images, 40, generator=torch.Generator().manual_seed(5), refine_steps=2)
+    b = sample(model, images, 40, generator=torch.Generator().manual_seed(5), refine_steps=2)
+    np.testing.assert_array_equal(a[1], b[1])
+    assert not np.allclose(a[1], t1)
+
+
+def test_latent_refinement_needs_a_cvae_and_valid_settings():
+    images = np.zeros((1, 16, 16, 3), np.uint8)
+    with pytest.raises(InputError, match="refine-steps"):
+        sample(tiny_model(), images, 5, refine_steps=-1)
+    with pytest.raises(InputError, match="refine-temperature"):
+        sample(tiny_model(), images, 5, refine_steps=1, refine_temperature=-0.5)
+    torch.manual_seed(0)
+    mdn = build_model("mdn", TINY, NORM)
+    with pytest.raises(InputError, match="needs a cvae checkpoint; this one is 'mdn'"):
+        sample(mdn, images, 5, refine_steps=1)

@@ -39,9 +39,18 @@ def test_localize_cli_writes_all_outputs(tmp_path):
     assert m["frames"] == 30 and {"t_err_m", "r_err_deg", "n_hypotheses", "converged"} <= set(m["per_frame"][0])
     cfg = json.loads((tmp_path / "run.config.json").read_text())
     assert cfg["localize"]["filter"]["n_particles"] == 500
+    assert cfg["localize"]["refine_steps"] == 0  # how the samples were drawn is kept beside the results
     stamps, poses = read_tum(f"{out}.tum")
     assert len(stamps) == 30 and np.allclose(poses[:, 3, 3], 1.0)
     assert (tmp_path / "run.png").stat().st_size > 10_000
+
+
+def test_localize_cli_refuses_refinement_without_a_model(tmp_path, capsys):
+    rc = main(["localize", "--checkpoint", "oracle", "--sequence", "synthetic:ceiling?frames=5&seed=1",
+               "--json", str(tmp_path / "x.json"), "--refine-steps", "1"])
+    assert rc == 2
+    assert "--refine-steps needs a cvae checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
 
 
 def test_localize_cli_bad_sequence(tmp_path, capsys):

@@ -230,5 +230,10 @@ def test_learns_every_mode_of_the_colors_scene(tmp_path):
     assert res.mode_coverage == 1.0
     assert res.mode_precision > 0.7  # 0.85 over seeds 0-3; samples between modes are the rest
     assert res.recall["0.3m_20deg"] == 1.0
+    # Two rounds of the latent chain move the samples between the modes onto them (0.97-1.00 over seeds 0-2)
+    # and keep every mode.
+    refined = evaluate(result.model, frames, n=500, gamma=0.1, refine_steps=2)
+    assert refined.mode_coverage == 1.0
+    assert refined.mode_precision > max(0.9, res.mode_precision)
     kl = np.mean([r["kl"] for r in result.history["loss"][-10:]])
     assert kl > 0.5 * np.log(2)  # the latent carries the which-mode bit instead of collapsing
