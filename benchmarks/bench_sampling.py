@@ -3,7 +3,8 @@
 Run: .venv/bin/python benchmarks/bench_sampling.py [--reps 50] [--threads 2]
 Prints the median (and 10th percentile) over the repetitions, after a warm-up, for the paper's model
 (ResNet-18, average pooling) and the CPU preset's (resnet10, CoordConv + flatten), from a prepared batch;
-plus the decoder alone and the uint8 -> tensor preparation. Weights are random: speed does not depend on them.
+plus the decoder alone, the latent refinement's extra cost per step, and the uint8 -> tensor preparation.
+Weights are random: speed does not depend on them.
 The target is <= 5 ms per 1000 samples at 224 px on 2 cores.
 """
 
@@ -60,6 +61,12 @@ def main() -> None:
     with torch.inference_mode():
         med, p10 = timed(lambda: model.sample_from_features(feats, args.n, generator), args.reps)
     print(f"decoder alone, {args.n} latents: median {med:.2f} ms (p10 {p10:.2f})")
+    with torch.inference_mode():
+        R, t_n = model.sample_from_features(feats, args.n, generator)
+        for steps in (1, 2):
+            med, p10 = timed(lambda s=steps: model.refine(feats, R, t_n, s, 0.5, generator), args.reps)
+            print(f"latent refinement, {steps} step(s) on {args.n} samples (--refine-steps {steps}): "
+                  f"median {med:.2f} ms (p10 {p10:.2f})")
     image = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     cfg224 = ModelConfig()
     med, p10 = timed(lambda: prepare_images(image, cfg224, cpu), args.reps)

@@ -1,6 +1,7 @@
 """Where a ceiling model succeeds and fails: recall, coverage and precision per kind of view.
 
-    .venv/bin/python benchmarks/ceiling_breakdown.py --checkpoint runs/ceiling.pt [--n 200] [--seed 1000]
+    .venv/bin/python benchmarks/ceiling_breakdown.py --checkpoint runs/ceiling.pt [--n 200] [--seed 1000] \
+        [--refine-steps K]
 
 Splits the held-out views (``synthetic:ceiling?n=N&seed=S``, the evaluation set of ``reloc evaluate``) by the
 number of true modes and, for the views that see a landmark, by the fraction of the image the landmark
@@ -16,6 +17,7 @@ import torch
 
 from reloc import metrics
 from reloc.checkpoint import load_checkpoint
+from reloc.config import DEFAULT_REFINE_TEMPERATURE
 from reloc.data import open_eval_data, open_scene
 from reloc.sampling import sample
 from reloc.sources import scene_overrides_of
@@ -31,6 +33,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--refine-steps", type=int, default=0, help="latent refinement (reloc.sampling)")
+    ap.add_argument("--refine-temperature", type=float, default=DEFAULT_REFINE_TEMPERATURE)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model = load_checkpoint(args.checkpoint).eval()
@@ -41,7 +45,8 @@ def main() -> int:
     rows = []
     for i in range(0, len(frames), 16):
         batch = frames[i:i + 16]
-        R, t = sample(model, [f.image for f in batch], args.samples, generator=generator)
+        R, t = sample(model, [f.image for f in batch], args.samples, generator=generator,
+                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature)
         for f, Rb, tb in zip(batch, R, t, strict=True):
             R_gt, t_gt = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
             hit = metrics.query_hits(Rb, tb, R_gt, t_gt, GAMMA)["0.3m_20deg"]
