@@ -43,19 +43,35 @@ def resolve_precision(precision: str, model: PosePosterior) -> str:
     return "bf16" if validated and bf16_is_fast(device) else "fp32"
 
 
+def _tensor_slots(module: torch.nn.Module) -> list[tuple[dict, str]]:
+    """(the dict holding it, its name) for every parameter and buffer of ``module`` and its submodules."""
+    return [(d, name) for m in module.modules() for d in (m._parameters, m._buffers)
+            for name, t in d.items() if t is not None]
+
+
+def _weights_key(slots: list[tuple[dict, str]]) -> tuple:
+    # Identity, version counter and storage of every tensor: changes when a weight is modified in place
+    # (optimizer step, load_state_dict, BatchNorm statistics), replaced by another tensor, or moved (.to()).
+    return tuple((id(t), t._version, t.data_ptr()) for t in (d[name] for d, name in slots))
+
+
 def _inference_features(model: PosePosterior, dtype: torch.dtype) -> torch.nn.Module:
     """An inference copy of the feature extractor in ``dtype``, BatchNorm folded into the convolutions.
 
-    Rebuilt whenever the model's weights or BatchNorm statistics have changed (their version counters).
+    Rebuilt whenever the model's weights or BatchNorm statistics have changed. The check reads each tensor
+    through its place in the module tree, found once per model: walking the tree on every call (``parameters()``
+    / ``buffers()``) took 0.15 ms, against 0.025 ms for this key (one call per frame in ``reloc localize``).
     """
-    version = tuple(t._version for t in [*model.features.parameters(), *model.features.buffers()])
     copies = _inference_copies.setdefault(model, {})
+    if "slots" not in copies:
+        copies["slots"] = _tensor_slots(model.features)
+    key = _weights_key(copies["slots"])
     cached = copies.get(dtype)
-    if cached is None or cached[0] != version:
+    if cached is None or cached[0] != key:
         features = copy.deepcopy(model.features).eval()
         fold_batchnorm(features.resnet)
         features = features.to(dtype, memory_format=torch.channels_last)
-        cached = copies[dtype] = (version, features)
+        cached = copies[dtype] = (key, features)
     return cached[1]
 
 
@@ -94,7 +110,8 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
     if n < 1:
         raise InputError(f"number of samples must be positive, got {n}")
     check_refine(refine_steps, refine_temperature)
-    model.eval()
+    if model.training:  # eval() walks every module (0.25 ms): only when needed; the heads have no train-mode layers
+        model.eval()
     x = x.contiguous(memory_format=torch.channels_last)
     if resolve_precision(precision, model) == "bf16":
         feats = _inference_features(model, torch.bfloat16)(x.to(torch.bfloat16)).float()

@@ -187,6 +187,14 @@ def test_samples_do_not_depend_on_the_inference_copy():
     assert not np.allclose(t1, t2)
     np.testing.assert_allclose(R2, direct[0].double().numpy(), atol=1e-4)
     np.testing.assert_allclose(t2, model.denormalize_t(direct[1]).double().numpy(), atol=1e-4)
+    # A weight whose data is swapped for another tensor (as .to() does) keeps its version counter: seen too.
+    conv = model.features.resnet.conv1
+    conv.weight.data = conv.weight.data * 0.5
+    R3, t3 = sample(model, images, 50, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        direct = model.sample_from_features(model.features(x), 50, torch.Generator().manual_seed(3))
+    assert not np.allclose(t2, t3)
+    np.testing.assert_allclose(t3, model.denormalize_t(direct[1]).double().numpy(), atol=1e-4)
 
 
 def test_invalid_model_config_is_named():
