@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from tqdm import tqdm
@@ -77,6 +77,7 @@ def kidnap_experiment(scene, make_samples: Callable[[int], Callable], cfg: Kidna
         "sequence_seeds": [cfg.first_seed + r for r in range(cfg.runs)],
         "proposals": {name: summarize_runs(ms) for name, ms in per_setup.items()},
         "per_run": per_setup,
+        "config": asdict(replace(cfg, localize=base, kidnap_at=kidnap_at)),  # filter and sampling settings
     }
 
 

@@ -23,6 +23,7 @@ from sequences.atomic import atomic_output
 from sequences.base import Frame, Sequence
 from sequences.tum import write_tum
 
+from .config import DEFAULT_REFINE_TEMPERATURE
 from .errors import InputError
 from .recording import FrameLog, NullRecorder
 from .trajectory_metrics import pose_errors, sequence_metrics
@@ -35,7 +36,7 @@ INJECTIONS = ("augmented", "constant", "none")
 class LocalizeConfig:
     n_samples: int = 1000  # M: posterior samples drawn per frame (measurement and proposal)
     refine_steps: int = 0  # rounds of the CVAE latent chain after the prior draws (reloc.sampling; 0 = paper)
-    refine_temperature: float = 0.5  # = reloc.config.DEFAULT_REFINE_TEMPERATURE
+    refine_temperature: float = DEFAULT_REFINE_TEMPERATURE
     proposal: str = "cvae"  # where seeds and re-injected particles come from: "cvae" | "uniform"
     injection: str = "augmented"  # "augmented" (Augmented MCL) | "constant" | "none"
     seed: int = 0  # seeds the filter, the uniform proposal and the posterior's latents

@@ -33,4 +33,9 @@ def test_kidnap_cli_oracle(tmp_path, capsys):
     # With the exact posterior, CVAE-style injection recovers; no injection cannot.
     assert res["proposals"]["cvae"]["recovery_rate"] == 1.0
     assert res["proposals"]["none"]["recovery_rate"] == 0.0
+    # The settings that produced it travel with the numbers.
+    cfg = res["config"]
+    assert cfg["runs"] == 2 and cfg["kidnap_at"] == 35
+    assert cfg["localize"]["filter"]["n_particles"] == 500 and cfg["localize"]["n_samples"] == 300
+    assert cfg["localize"]["refine_steps"] == 0
     assert "converging" in capsys.readouterr().out
