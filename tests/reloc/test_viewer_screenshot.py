@@ -68,13 +68,28 @@ def region_stats(img_bgr: np.ndarray, name: str) -> tuple[float, float]:
     return coloured, float(cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY).std())
 
 
+# Least fraction of clearly coloured pixels each view shows when the recording has data.
+MIN_COLOURED = {"camera": 0.3, "world": 0.005, "plots": 0.002}
+
+
+def shows_data(img_bgr: np.ndarray) -> bool:
+    return all(region_stats(img_bgr, name)[0] > least for name, least in MIN_COLOURED.items())
+
+
 @pytest.fixture(scope="module")
 def shots(tmp_path_factory) -> tuple[np.ndarray, np.ndarray]:
     d = tmp_path_factory.mktemp("shots")
     full = write_run(d / "run.rrd", fake_frames(20))
     with make_recorder(d / "empty.rrd"):
         pass  # the same blueprint, no data
-    return screenshot(full, d / "run.png"), screenshot(d / "empty.rrd", d / "empty.png")
+    # The headless viewer shoots its first rendered frame; on a loaded machine that can come before the
+    # recording has loaded (seen once with a training run on both cores). Up to three tries: a viewer that
+    # never shows the data still fails the test below.
+    for _ in range(3):
+        with_data = screenshot(full, d / "run.png")
+        if shows_data(with_data):
+            break
+    return with_data, screenshot(d / "empty.rrd", d / "empty.png")
 
 
 def test_screenshot_is_a_real_render(shots):
@@ -88,7 +103,7 @@ def test_screenshot_is_a_real_render(shots):
 
 def test_views_show_the_data_and_not_without_it(shots):
     full, empty = shots
-    for name, min_coloured in (("camera", 0.3), ("world", 0.005), ("plots", 0.002)):
+    for name, min_coloured in MIN_COLOURED.items():
         with_data, without = region_stats(full, name)[0], region_stats(empty, name)[0]
         assert with_data > min_coloured, f"{name}: {with_data:.4f} coloured pixels with data"
         assert without < 0.001, f"{name}: {without:.4f} coloured pixels in an empty recording"
