@@ -61,6 +61,7 @@ def _inference_features(model: PosePosterior, dtype: torch.dtype) -> torch.nn.Mo
     Rebuilt whenever the model's weights or BatchNorm statistics have changed. The check reads each tensor
     through its place in the module tree, found once per model: walking the tree on every call (``parameters()``
     / ``buffers()``) took 0.15 ms, against 0.025 ms for this key (one call per frame in ``reloc localize``).
+    A whole submodule swapped for another after the first call is not seen (the slots are the old one's).
     """
     copies = _inference_copies.setdefault(model, {})
     if "slots" not in copies:
