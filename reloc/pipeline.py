@@ -62,8 +62,7 @@ class SampleSource:
     """Pose samples of a frame's image from a posterior model, cached by frame index."""
 
     def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = True,
-                 refine_steps: int = 0, refine_temperature: float | None = None):
-        from .config import DEFAULT_REFINE_TEMPERATURE
+                 refine_steps: int = 0, refine_temperature: float = DEFAULT_REFINE_TEMPERATURE):
         from .sampling import check_refine, sample  # torch-heavy; imported here so the filter path stays light
 
         self._sample = sample
@@ -71,7 +70,7 @@ class SampleSource:
         self.n = n
         self.precision = precision
         self.refine_steps = refine_steps
-        self.refine_temperature = DEFAULT_REFINE_TEMPERATURE if refine_temperature is None else refine_temperature
+        self.refine_temperature = refine_temperature
         check_refine(self.refine_steps, self.refine_temperature)
         device = next(model.parameters()).device
         self.generator = torch.Generator(device=device).manual_seed(seed)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from urllib.parse import parse_qsl
 
+from .config import DEFAULT_REFINE_TEMPERATURE
 from .errors import InputError
 
 # Keys of a synthetic sequence spec that shape the trajectory rather than the scene.
@@ -33,7 +34,8 @@ def open_localize_sequence(spec: str):
 
 
 def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "auto", precision: str = "fp32",
-                       model=None, refine_steps: int = 0, refine_temperature: float | None = None):
+                       model=None, refine_steps: int = 0,
+                       refine_temperature: float = DEFAULT_REFINE_TEMPERATURE):
     """``oracle`` (a synthetic sequence's exact posterior) or a checkpoint's model, as a SampleSource.
 
     Pass ``model`` to reuse one already loaded from that checkpoint.
