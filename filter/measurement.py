@@ -56,6 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import FilterError
 from .kernels import kde_features
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
@@ -168,6 +169,26 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     # log l = log((1 - eps) p / p_bar + eps): finite even where p = 0 (a particle far from every sample).
     log_l = np.log(sums[:N] * ((1.0 - eps) / p_bar) + eps)
     return KdeLikelihood(log_l_N=log_l, n_samples=M)
+
+
+def density_likelihood(log_p_N: np.ndarray, log_p_ref_K: np.ndarray, outlier_weight: float) -> KdeLikelihood:
+    """The normalised likelihood of the KDE's form, l_i = (1 - eps) p(x_i) / p_bar + eps, for a density the
+    caller evaluates itself (for example a generative model's own estimate of p(pose | image)).
+
+    ``log_p_N``: log p at the particles, up to a constant shared with ``log_p_ref_K``: log p at K of the
+    frame's own samples, whose mean value p_bar makes l dimensionless (about 1 where the model puts its
+    samples, eps far from them) exactly as for the KDE. Non-finite values count as p = 0.
+    """
+    log_p_N = np.where(np.isfinite(log_p_N), log_p_N, -np.inf)
+    ref = np.asarray(log_p_ref_K, dtype=float)
+    ref = ref[np.isfinite(ref)]
+    if len(ref) == 0:
+        raise FilterError("density_likelihood: the density is not finite at any reference sample")
+    m = float(ref.max())
+    log_p_bar = m + math.log(float(np.mean(np.exp(ref - m))))
+    eps = float(outlier_weight)
+    return KdeLikelihood(log_l_N=np.logaddexp(math.log1p(-eps) + (log_p_N - log_p_bar), math.log(eps)),
+                         n_samples=len(ref))
 
 
 def _sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: float) -> np.ndarray:

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -47,7 +48,7 @@ import numpy as np
 from .errors import FilterError
 from .estimate import Hypothesis, cluster_hypotheses
 from .kernels import rotation_errors
-from .measurement import kde_likelihood
+from .measurement import density_likelihood, kde_likelihood
 from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
 from .resample import BACKENDS, METHODS, resample_indexes
@@ -350,7 +351,8 @@ class ParticleFilter:
         self._last_estimate = best.T_world_cam
         return best
 
-    def step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R=None, proposal_t=None) -> StepResult:
+    def step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R=None, proposal_t=None, *,
+             meas_log_density: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> StepResult:
         """One filter update for one frame; see the module docstring for the order of operations.
 
         ``T_prev_cur``: odometry increment (T_world_cur = T_world_prev @ T_prev_cur) or None (diffusion only).
@@ -359,11 +361,31 @@ class ParticleFilter:
         Sample rows holding NaN or inf are dropped (``n_samples_used`` says how many remained); with none left
         the measurement update is skipped (weights unchanged, ``mean_likelihood`` None). Wrong shapes and
         matrices that are not rotations raise FilterError.
+        ``meas_log_density``: instead of the KDE of the samples, weight the particles by a density the caller
+        evaluates, ``f(R_N33, t_N3) -> log p (N,)`` up to a constant (e.g. the CVAE's own likelihood of a pose).
+        It is normalised like the KDE (``measurement.density_likelihood``): by its mean value at
+        ``kde_n_reference`` of this frame's samples, which it is called on in the same batch.
         """
         with _blas_limit(self.config.blas_threads):
-            return self._step(T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t)
+            return self._step(T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, meas_log_density)
 
-    def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t) -> StepResult:
+    def _weigh(self, R, t, mR, mt, log_density):
+        c = self.config
+        if log_density is None:
+            return kde_likelihood(R, t, mR, mt, bandwidth_trans_m=c.bandwidth_trans_m,
+                                  bandwidth_rot_deg=c.bandwidth_rot_deg, outlier_weight=c.outlier_weight,
+                                  rng=self.rng, max_samples=c.kde_max_samples, n_reference=c.kde_n_reference,
+                                  n_threads=c.n_threads, mode_weight_power=c.mode_weight_power,
+                                  mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
+                                  mode_min_fraction=c.mode_min_fraction)
+        N, K = len(R), min(c.kde_n_reference, len(mR))
+        ref = self.rng.choice(len(mR), size=K, replace=False)
+        log_p = np.asarray(log_density(np.concatenate([R, mR[ref]]), np.concatenate([t, mt[ref]])), dtype=float)
+        if log_p.shape != (N + K,):
+            raise FilterError(f"meas_log_density: expected {N + K} values (one per pose), got shape {log_p.shape}")
+        return density_likelihood(log_p[:N], log_p[N:], c.outlier_weight)
+
+    def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, log_density) -> StepResult:
         c = self.config
         ps = self._require()
         clock = time.perf_counter
@@ -387,12 +409,7 @@ class ParticleFilter:
         mean_lik = None
         n_used = 0
         if len(mR):
-            kde = kde_likelihood(R, t, mR, mt, bandwidth_trans_m=c.bandwidth_trans_m,
-                                 bandwidth_rot_deg=c.bandwidth_rot_deg, outlier_weight=c.outlier_weight,
-                                 rng=self.rng, max_samples=c.kde_max_samples, n_reference=c.kde_n_reference,
-                                 n_threads=c.n_threads, mode_weight_power=c.mode_weight_power,
-                                 mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
-                                 mode_min_fraction=c.mode_min_fraction)
+            kde = self._weigh(R, t, mR, mt, log_density)
             n_used = kde.n_samples
             log_post = log_w + c.likelihood_power * kde.log_l_N
             log_evidence = _logsumexp(log_post)  # log sum_i w_prior_i l_i^beta (log_w is normalised)

@@ -93,7 +93,7 @@ def configs_from(ckpt: dict, path: str | Path) -> tuple[ModelConfig, TrainConfig
 
 
 def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
-    model_cfg, _, normalization = configs_from(ckpt, path)
+    model_cfg, train_cfg, normalization = configs_from(ckpt, path)
     model = build_model(ckpt["method"], model_cfg, normalization)
     try:
         model.load_state_dict(ckpt["model_state"], strict=True)
@@ -103,6 +103,7 @@ def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
             from exc
     model.inference_precision = ckpt.get("inference_precision", "fp32")
     model.data_specs = list(ckpt.get("data", []))  # what it was trained on (e.g. a synthetic scene's spec)
+    model.loss_weights = (train_cfg.lambda_r, train_cfg.lambda_t)  # d_pose of its own likelihood (reloc.sampling)
     return model
 
 

@@ -23,12 +23,13 @@ from sequences.atomic import atomic_output
 from sequences.base import Frame, Sequence
 from sequences.tum import write_tum
 
-from .config import DEFAULT_REFINE_TEMPERATURE
+from .config import DEFAULT_LIKELIHOOD_TEMPERATURE, DEFAULT_REFINE_TEMPERATURE
 from .errors import InputError
 from .recording import FrameLog, NullRecorder
 from .trajectory_metrics import pose_errors, sequence_metrics
 
 PROPOSALS = ("cvae", "uniform")
+MEASUREMENTS = ("kde", "cvae")
 INJECTIONS = ("augmented", "constant", "none")
 
 
@@ -37,6 +38,12 @@ class LocalizeConfig:
     n_samples: int = 1000  # M: posterior samples drawn per frame (measurement and proposal)
     refine_steps: int = 0  # rounds of the CVAE latent chain after the prior draws (reloc.sampling; 0 = paper)
     refine_temperature: float = DEFAULT_REFINE_TEMPERATURE
+    # How the particles are weighted: "kde" (a kernel density estimate of the frame's samples, filter/) or
+    # "cvae" (the CVAE's own likelihood of each particle's pose, importance sampling with q(z|y); the samples
+    # still seed and re-inject particles). See reloc.sampling.pose_log_likelihood.
+    measurement: str = "kde"
+    likelihood_samples: int = 1  # S, latents of q(z|y) per particle for measurement "cvae"
+    likelihood_temperature: float = DEFAULT_LIKELIHOOD_TEMPERATURE  # T of its exp(-d_pose / T)
     proposal: str = "cvae"  # where seeds and re-injected particles come from: "cvae" | "uniform"
     injection: str = "augmented"  # "augmented" (Augmented MCL) | "constant" | "none"
     seed: int = 0  # seeds the filter, the uniform proposal and the posterior's latents
@@ -51,6 +58,11 @@ class LocalizeConfig:
             raise InputError(f"proposal must be one of {PROPOSALS}, got {self.proposal!r}")
         if self.injection not in INJECTIONS:
             raise InputError(f"injection must be one of {INJECTIONS}, got {self.injection!r}")
+        if self.measurement not in MEASUREMENTS:
+            raise InputError(f"measurement must be one of {MEASUREMENTS}, got {self.measurement!r}")
+        from .sampling import check_likelihood
+
+        check_likelihood(self.likelihood_samples, self.likelihood_temperature)
         if isinstance(self.filter, dict):
             self.filter = FilterConfig(**self.filter)
 
@@ -63,9 +75,8 @@ class SampleSource:
 
     def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = True,
                  refine_steps: int = 0, refine_temperature: float = DEFAULT_REFINE_TEMPERATURE):
-        from .sampling import check_refine, sample  # torch-heavy; imported here so the filter path stays light
+        from .sampling import check_refine  # torch-heavy; imported here so the filter path stays light
 
-        self._sample = sample
         self.model = model
         self.n = n
         self.precision = precision
@@ -74,17 +85,42 @@ class SampleSource:
         check_refine(self.refine_steps, self.refine_temperature)
         device = next(model.parameters()).device
         self.generator = torch.Generator(device=device).manual_seed(seed)
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = {} if cache else None
+        # The likelihood's own generator, so that measurement "cvae" leaves the samples unchanged.
+        self.likelihood_generator = torch.Generator(device=device).manual_seed(seed + 7919)
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, torch.Tensor]] | None = {} if cache else None
+        self._last: tuple[int, tuple] | None = None
 
-    def __call__(self, index: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+    def _entry(self, index: int, frame: Frame) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
         if self._cache is not None and index in self._cache:
             return self._cache[index]
-        R, t = self._sample(self.model, frame.image, self.n, precision=self.precision, generator=self.generator,
-                            refine_steps=self.refine_steps, refine_temperature=self.refine_temperature)
-        out = (R[0], t[0])
+        if self._last is not None and self._last[0] == index:
+            return self._last[1]
+        from .sampling import image_features, prepare_images, sample_tensors
+
+        x = prepare_images(frame.image, self.model.config, self.generator.device)
+        feats = image_features(self.model, x, precision=self.precision)
+        R, t = sample_tensors(self.model, x, self.n, precision=self.precision, generator=self.generator,
+                              refine_steps=self.refine_steps, refine_temperature=self.refine_temperature,
+                              features=feats)
+        entry = (R[0].cpu().double().numpy(), t[0].cpu().double().numpy(), feats)
         if self._cache is not None:
-            self._cache[index] = out
-        return out
+            self._cache[index] = entry
+        self._last = (index, entry)
+        return entry
+
+    def __call__(self, index: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        R, t, _ = self._entry(index, frame)
+        return R, t
+
+    def log_density(self, index: int, frame: Frame, *, samples: int = 1,
+                    temperature: float = DEFAULT_LIKELIHOOD_TEMPERATURE):
+        """``f(R_N33, t_N3) -> log p (N,)``: the model's own likelihood of poses given this frame's image."""
+        from .sampling import pose_log_likelihood
+
+        feats = self._entry(index, frame)[2]
+        return lambda R_N33, t_N3: pose_log_likelihood(self.model, feats, R_N33, t_N3, samples=samples,
+                                                       temperature=temperature,
+                                                       generator=self.likelihood_generator)
 
 
 class OracleSamples:
@@ -153,6 +189,9 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     if n == 0:
         raise InputError(f"{seq.name}: the sequence has no frames")
+    if cfg.measurement == "cvae" and not hasattr(samples, "log_density"):
+        raise InputError("--measurement cvae needs a cvae checkpoint (its encoder scores the particles); "
+                         f"the posterior here is {type(samples).__name__}")
     fcfg = cfg.filter_config()
     pf = ParticleFilter(fcfg, rng=np.random.default_rng([cfg.seed, 11]))
     uniform_rng = np.random.default_rng([cfg.seed, 13])
@@ -190,7 +229,11 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         prop = (None, None)
         if cfg.injection != "none":
             prop = (R_s, t_s) if cfg.proposal == "cvae" else uniform(len(R_s))
-        res = pf.step(odo, R_s, t_s, *prop)
+        density = None
+        if cfg.measurement == "cvae":
+            density = samples.log_density(i, frame, samples=cfg.likelihood_samples,
+                                          temperature=cfg.likelihood_temperature)
+        res = pf.step(odo, R_s, t_s, *prop, meas_log_density=density)
         elapsed += time.perf_counter() - t0
         T_est[i] = res.estimate.T_world_cam
         T_single[i] = _mean_pose(R_s, t_s)

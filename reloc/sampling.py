@@ -22,7 +22,7 @@ import weakref
 import numpy as np
 import torch
 
-from .config import DEFAULT_REFINE_TEMPERATURE, PRECISIONS, ModelConfig
+from .config import DEFAULT_LIKELIHOOD_TEMPERATURE, DEFAULT_REFINE_TEMPERATURE, PRECISIONS, ModelConfig, TrainConfig
 from .data import images_to_batch, to_float
 from .device import bf16_is_fast
 from .errors import InputError
@@ -102,8 +102,11 @@ def check_refine(steps: int, temperature: float) -> None:
 @torch.inference_mode()
 def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: str = "fp32",
                    generator: torch.Generator | None = None, refine_steps: int = 0,
-                   refine_temperature: float = DEFAULT_REFINE_TEMPERATURE) -> tuple[torch.Tensor, torch.Tensor]:
+                   refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, features: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
     """Prepared batch (B, 3, S, S) -> R_BN33, t_BN3 (world units) as float32 tensors on the model's device.
+
+    ``features``: the batch's :func:`image_features`, when the caller has them already.
 
     ``refine_steps`` > 0 passes the prior samples through that many rounds of the CVAE's latent chain
     (``CVAEPosePosterior.refine``); 0 is the paper's plain sampling.
@@ -111,17 +114,49 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
     if n < 1:
         raise InputError(f"number of samples must be positive, got {n}")
     check_refine(refine_steps, refine_temperature)
-    if model.training:  # eval() walks every module (0.25 ms): only when needed; the heads have no train-mode layers
-        model.eval()
-    x = x.contiguous(memory_format=torch.channels_last)
-    if resolve_precision(precision, model) == "bf16":
-        feats = _inference_features(model, torch.bfloat16)(x.to(torch.bfloat16)).float()
-    else:
-        feats = _inference_features(model, torch.float32)(x)
+    feats = image_features(model, x, precision=precision) if features is None else features
     R, t_n = model.sample_from_features(feats, n, generator)
     if refine_steps:
         R, t_n = model.refine(feats.float(), R, t_n, int(refine_steps), refine_temperature, generator)
     return R, model.denormalize_t(t_n)
+
+
+@torch.inference_mode()
+def image_features(model: PosePosterior, x: torch.Tensor, *, precision: str = "fp32") -> torch.Tensor:
+    """Prepared batch (B, 3, S, S) -> float32 image features (B, F), through the fast inference copy."""
+    if model.training:  # eval() walks every module (0.25 ms): only when needed; the heads have no train-mode layers
+        model.eval()
+    x = x.contiguous(memory_format=torch.channels_last)
+    if resolve_precision(precision, model) == "bf16":
+        return _inference_features(model, torch.bfloat16)(x.to(torch.bfloat16)).float()
+    return _inference_features(model, torch.float32)(x)
+
+
+def check_likelihood(samples: int, temperature: float) -> None:
+    if int(samples) != samples or samples < 1:
+        raise InputError(f"--likelihood-samples must be a whole number >= 1, got {samples}")
+    if not temperature > 0:
+        raise InputError(f"--likelihood-temperature must be > 0, got {temperature}")
+
+
+@torch.inference_mode()
+def pose_log_likelihood(model: PosePosterior, feats_1F: torch.Tensor, R_N33: np.ndarray, t_N3: np.ndarray, *,
+                        samples: int = 1, temperature: float = DEFAULT_LIKELIHOOD_TEMPERATURE,
+                        generator: torch.Generator | None = None) -> np.ndarray:
+    """The CVAE's own log p(T_world_cam | image) of N poses (world units, numpy) up to a constant, (N,) float64.
+
+    ``feats_1F``: the image's features (:func:`image_features`). See ``CVAEPosePosterior.pose_log_likelihood``.
+    """
+    check_likelihood(samples, temperature)
+    device = feats_1F.device
+    R = torch.as_tensor(np.asarray(R_N33), dtype=torch.float32, device=device)
+    t = torch.as_tensor(np.asarray(t_N3), dtype=torch.float32, device=device)
+    default = TrainConfig()  # a model built in this process (not loaded) has no stored loss weights
+    lambda_r, lambda_t = getattr(model, "loss_weights", (default.lambda_r, default.lambda_t))
+    out = model.pose_log_likelihood(feats_1F, R, model.normalize_t(t), samples=int(samples),
+                                    temperature=float(temperature), lambda_r=lambda_r, lambda_t=lambda_t,
+                                    generator=generator)
+    return out.double().cpu().numpy()
 
 
 def sample(model: PosePosterior, images, n: int = 1000, *, precision: str = "fp32",

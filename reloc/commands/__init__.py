@@ -19,6 +19,24 @@ def add_sampling_args(p) -> None:
                    help="scale of q(z|y)'s spread in the chain (1: the chain itself; 0: its mean)")
 
 
+def add_measurement_args(p) -> None:
+    """``--measurement``, ``--likelihood-samples``, ``--likelihood-temperature``: how particles are weighted."""
+    from ..config import DEFAULT_LIKELIHOOD_TEMPERATURE
+
+    p.add_argument("--measurement", choices=["kde", "cvae"], default="kde",
+                   help="weight particles by a KDE of the frame's samples, or by the CVAE's own likelihood of "
+                   "each particle's pose (importance sampling with its encoder q(z|y))")
+    p.add_argument("--likelihood-samples", type=int, default=1, help="latents of q(z|y) per particle "
+                   "(--measurement cvae)")
+    p.add_argument("--likelihood-temperature", type=float, default=DEFAULT_LIKELIHOOD_TEMPERATURE,
+                   help="T of the decoder likelihood exp(-d_pose / T) (--measurement cvae; 1: the training loss)")
+
+
+def measurement_kwargs(args) -> dict:
+    return {"measurement": args.measurement, "likelihood_samples": args.likelihood_samples,
+            "likelihood_temperature": args.likelihood_temperature}
+
+
 def filter_config(args):
     """The FilterConfig of ``localize`` / ``kidnap``: defaults, then ``--filter-config``, then ``--particles``."""
     from dataclasses import replace

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    from . import add_sampling_args
+    from . import add_measurement_args, add_sampling_args
 
     p = sub.add_parser("kidnap", help="kidnapped-robot experiment: CVAE vs uniform vs no injection")
     p.add_argument("--checkpoint", required=True, help="a trained model, or 'oracle' (exact posterior)")
@@ -26,6 +26,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--filter-config", type=Path, default=None,
                    help="YAML of FilterConfig overrides (--particles wins)")
     add_sampling_args(p)
+    add_measurement_args(p)
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -36,7 +37,7 @@ def run(args) -> int:
     from ..experiments import KidnapConfig, format_table, kidnap_experiment
     from ..pipeline import LocalizeConfig, write_json
     from ..sources import open_sample_source, scene_overrides_of
-    from . import filter_config
+    from . import filter_config, measurement_kwargs
 
     _, model = open_sample_source(args.checkpoint, n=1, seed=args.seed, device=args.device)
     overrides = scene_overrides_of(model, args.scene)
@@ -44,7 +45,8 @@ def run(args) -> int:
         overrides["layout_seed"] = args.layout_seed
     scene = make_scene(args.scene, **overrides)
     lcfg = LocalizeConfig(n_samples=args.samples, seed=args.seed, refine_steps=args.refine_steps,
-                          refine_temperature=args.refine_temperature, filter=filter_config(args))
+                          refine_temperature=args.refine_temperature, filter=filter_config(args),
+                          **measurement_kwargs(args))
     cfg = KidnapConfig(runs=args.runs, frames=args.frames, kidnap_at=args.kidnap_at, first_seed=args.first_seed,
                        localize=lcfg)
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 def add_parser(sub) -> argparse.ArgumentParser:
     from ..recording import add_rerun_args
-    from . import add_sampling_args
+    from . import add_measurement_args, add_sampling_args
 
     p = sub.add_parser("localize", help="particle-filter localization over a sequence")
     p.add_argument("--checkpoint", required=True,
@@ -29,6 +29,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=None, help="only the first N frames")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     add_sampling_args(p)
+    add_measurement_args(p)
     p.add_argument("--no-progress", action="store_true")
     add_rerun_args(p)
     return p
@@ -38,12 +39,12 @@ def run(args) -> int:
     from ..pipeline import LocalizeConfig, localize, write_outputs
     from ..recording import make_recorder_from_args
     from ..sources import open_localize_sequence, open_sample_source
-    from . import filter_config
+    from . import filter_config, measurement_kwargs
 
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, injection=args.injection, seed=args.seed,
                          refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
-                         filter=filter_config(args))
+                         filter=filter_config(args), **measurement_kwargs(args))
     samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
                                     precision=args.precision, refine_steps=cfg.refine_steps,
                                     refine_temperature=cfg.refine_temperature)

@@ -210,3 +210,54 @@ def test_injected_particles_start_at_injection_weight_relative_to_the_others(wei
     np.testing.assert_allclose(w[injected], weight * w[~injected][0], rtol=1e-9)
     np.testing.assert_allclose(w[~injected], w[~injected][0], rtol=1e-9)
     assert w.sum() == pytest.approx(1.0)
+
+
+def _gaussian_log_density(centre_3, sigma_m):
+    calls = []
+
+    def f(R_N33, t_N3):
+        calls.append(len(t_N3))
+        return -0.5 * np.sum((t_N3 - centre_3) ** 2, axis=1) / sigma_m ** 2
+
+    return f, calls
+
+
+def test_a_caller_density_replaces_the_kde_and_is_normalised_like_it():
+    """meas_log_density weighs the particles (the samples still feed injection): a density centred on the
+    particles gives l ~ 1 there (normalised at the frame's own samples), one far away gives exactly the floor."""
+    cfg = FilterConfig(n_particles=500)
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(cfg)
+    pf.initialize(*oracle_samples(MODE[None], 200, rng))
+    samples = oracle_samples(MODE[None], 300, rng)
+    f, calls = _gaussian_log_density(MODE[:3, 3], 0.3)
+    r = pf.step(None, *samples, meas_log_density=f)
+    assert calls == [500 + cfg.kde_n_reference]  # the particles and the reference samples in one batch
+    assert 0.7 < r.mean_likelihood ** (1 / cfg.likelihood_power) < 1.3
+    # A density that puts the image 1000 m away: every particle gets the floor, the belief does not move.
+    w = pf.weights()
+    far, _ = _gaussian_log_density(MODE[:3, 3] + 1000.0, 0.3)
+    far_samples = oracle_samples(pose(1001.0, 1002.0, 0.5)[None], 300, rng)
+    r = pf.step(None, *far_samples, meas_log_density=far)
+    assert r.mean_likelihood == pytest.approx(cfg.outlier_weight ** cfg.likelihood_power)
+    np.testing.assert_allclose(pf.weights(), w, rtol=1e-9)
+
+
+def test_a_caller_density_picks_between_two_modes():
+    rng = np.random.default_rng(2)
+    other = pose(3.0, 2.0, 0.5)
+    pf = ParticleFilter(FilterConfig(n_particles=600, injection="none"))
+    pf.initialize(*oracle_samples(np.array([MODE, other]), 400, rng))
+    f, _ = _gaussian_log_density(other[:3, 3], 0.2)
+    for _ in range(5):
+        r = pf.step(np.eye(4), *oracle_samples(np.array([MODE, other]), 300, rng), meas_log_density=f)
+    assert np.linalg.norm(r.estimate.T_world_cam[:3, 3] - other[:3, 3]) < 0.1 and r.estimate.weight > 0.9
+
+
+def test_a_caller_density_of_the_wrong_shape_or_never_finite_raises():
+    pf, rng = _filter()
+    samples = oracle_samples(MODE[None], 100, rng)
+    with pytest.raises(FilterError, match="meas_log_density: expected"):
+        pf.step(None, *samples, meas_log_density=lambda R, t: np.zeros(3))
+    with pytest.raises(FilterError, match="not finite at any reference sample"):
+        pf.step(None, *samples, meas_log_density=lambda R, t: np.full(len(t), np.nan))

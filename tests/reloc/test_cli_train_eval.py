@@ -112,3 +112,24 @@ def test_bad_input_gives_one_error_line(trained, capsys, argv, message):
     assert main([a.format(d=trained) for a in argv]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+def test_localize_with_the_cvae_likelihood_as_measurement(trained, tmp_path):
+    out = tmp_path / "run.json"
+    rc = main(["localize", "--checkpoint", str(trained / "m.pt"), "--sequence", COLORS + "&frames=12&seed=1",
+               "--json", str(out), "--particles", "200", "--samples", "50", "--measurement", "cvae",
+               "--likelihood-samples", "2", "--device", "cpu", "--no-progress"])
+    assert rc == 0
+    m = json.loads(out.read_text())
+    assert m["frames"] == 12 and all(np.isfinite(r["t_err_m"]) for r in m["per_frame"])
+    cfg = json.loads(out.with_suffix(".config.json").read_text())["localize"]
+    assert (cfg["measurement"], cfg["likelihood_samples"], cfg["likelihood_temperature"]) == ("cvae", 2, 0.5)
+
+
+def test_bad_likelihood_settings_give_one_error_line(trained, tmp_path, capsys):
+    rc = main(["localize", "--checkpoint", str(trained / "m.pt"), "--sequence", COLORS + "&frames=5",
+               "--json", str(tmp_path / "x.json"), "--measurement", "cvae", "--likelihood-samples", "0"])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--likelihood-samples must be a whole number >= 1" in err[0]
+    assert not (tmp_path / "x.json").exists()

@@ -60,3 +60,11 @@ def test_localize_cli_bad_sequence(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing" in err[0]
     assert not (tmp_path / "x.json").exists()
+
+
+def test_localize_cli_refuses_the_cvae_likelihood_without_a_model(tmp_path, capsys):
+    rc = main(["localize", "--checkpoint", "oracle", "--sequence", "synthetic:ceiling?frames=5&seed=1",
+               "--json", str(tmp_path / "x.json"), "--measurement", "cvae"])
+    assert rc == 2
+    assert "--measurement cvae needs a cvae checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()

@@ -11,6 +11,7 @@ from reloc.config import AugmentConfig, ModelConfig, TrainConfig
 from reloc.data import SequenceStream, augment, open_eval_data, open_scene
 from reloc.errors import CheckpointError, InputError
 from reloc.evaluate import evaluate
+from reloc.sampling import image_features, pose_log_likelihood, prepare_images
 from reloc.train import train
 from sequences.base import Frame
 from tests.reloc.test_model import TINY, tiny_model
@@ -237,3 +238,17 @@ def test_learns_every_mode_of_the_colors_scene(tmp_path):
     assert refined.mode_precision > max(0.9, res.mode_precision)
     kl = np.mean([r["kl"] for r in result.history["loss"][-10:]])
     assert kl > 0.5 * np.log(2)  # the latent carries the which-mode bit instead of collapsing
+    # The model's own likelihood (measurement "cvae" of the filter) ranks the true modes of a view above the
+    # poses of the other colours, without drawing a single prior sample: 46 of the 48 (true, other) pairs
+    # (the two misses: a pose between view 0's modes, where this small model decodes a blend of them).
+    model = result.model.eval()
+    ordered = []
+    other_views = np.array([scene.view_pose(k)[0] for k in range(scene.n_views)])
+    for k, f in enumerate(frames):
+        feats = image_features(model, prepare_images(f.image, model.config, torch.device("cpu")))
+        others = np.array([T for T in other_views if np.min(np.abs(f.true_modes_N44[:, 0, 3] - T[0, 3])) > 0.5])
+        poses = np.concatenate([f.true_modes_N44, others])
+        score = pose_log_likelihood(model, feats, poses[:, :3, :3], poses[:, :3, 3], samples=4,
+                                    generator=torch.Generator().manual_seed(k))
+        ordered += [a > b for a in score[:2] for b in score[2:]]
+    assert np.mean(ordered) >= 0.9
