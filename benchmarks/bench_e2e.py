@@ -4,7 +4,8 @@ Runs ``reloc.pipeline.localize`` over a synthetic ceiling sequence with a traine
 oracle posterior), twice on the same frames: recording off (the NullRecorder) and recording to an .rrd.
 Frames are rendered beforehand so only the localization itself is timed.
 
-    .venv/bin/python benchmarks/bench_e2e.py --checkpoint runs/ceiling.pt [--frames 300] [--threads 2]
+    .venv/bin/python benchmarks/bench_e2e.py --checkpoint runs/ceiling.pt [--frames 300] [--threads 2] \
+        [--measurement kde|cvae]
 """
 
 from __future__ import annotations
@@ -53,11 +54,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--precision", default="auto")
+    ap.add_argument("--measurement", choices=["kde", "cvae"], default="kde",
+                    help="particle weights: KDE of the samples, or the CVAE's own likelihood")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     scene = make_scene("ceiling")
     seq = Prerendered(scene.sequence(args.frames, seed=4242, kidnap_at=args.frames // 2))
-    cfg = LocalizeConfig()
+    cfg = LocalizeConfig(measurement=args.measurement)
     rows = []
     for label in ("recording off", "recording on"):
         samples, _ = open_sample_source(
@@ -75,7 +78,7 @@ def main() -> None:
         )
     print(
         f"checkpoint {args.checkpoint}, {args.frames} frames, {args.threads} threads, "
-        f"M = {cfg.n_samples}, N = {cfg.filter.n_particles}"
+        f"M = {cfg.n_samples}, N = {cfg.filter.n_particles}, measurement {cfg.measurement}"
     )
     print(f"{'':<14} {'ms/frame':>9} {'frames/s':>9} {'kB/frame':>9}")
     for label, ms, fps, kb, _ in rows:

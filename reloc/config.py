@@ -31,7 +31,7 @@ from .errors import InputError
 PRESETS = ("paper", "cpu")
 PRECISIONS = ("fp32", "bf16", "auto")  # inference precision of the backbone, see reloc.sampling
 # T of the CVAE's own pose likelihood exp(-d_pose / T) (reloc.sampling.pose_log_likelihood; --measurement cvae)
-DEFAULT_LIKELIHOOD_TEMPERATURE = 0.5
+DEFAULT_LIKELIHOOD_TEMPERATURE = 0.3  # chosen on the tuning sequences (seeds 0-39) among 0.1-1
 DEFAULT_REFINE_TEMPERATURE = 0.5  # of the latent chain when refine_steps > 0 (reloc.sampling; 0.5 vs 1 in README)
 
 

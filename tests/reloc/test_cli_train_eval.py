@@ -9,6 +9,7 @@ import torch
 import yaml
 
 from reloc.cli import main
+from reloc.config import DEFAULT_LIKELIHOOD_TEMPERATURE
 
 torch.set_num_threads(1)
 
@@ -123,7 +124,8 @@ def test_localize_with_the_cvae_likelihood_as_measurement(trained, tmp_path):
     m = json.loads(out.read_text())
     assert m["frames"] == 12 and all(np.isfinite(r["t_err_m"]) for r in m["per_frame"])
     cfg = json.loads(out.with_suffix(".config.json").read_text())["localize"]
-    assert (cfg["measurement"], cfg["likelihood_samples"], cfg["likelihood_temperature"]) == ("cvae", 2, 0.5)
+    assert (cfg["measurement"], cfg["likelihood_samples"]) == ("cvae", 2)
+    assert cfg["likelihood_temperature"] == DEFAULT_LIKELIHOOD_TEMPERATURE
 
 
 def test_bad_likelihood_settings_give_one_error_line(trained, tmp_path, capsys):

@@ -263,3 +263,50 @@ def test_latent_refinement_needs_a_cvae_and_valid_settings():
     mdn = build_model("mdn", TINY, NORM)
     with pytest.raises(InputError, match="needs a cvae checkpoint; this one is 'mdn'"):
         sample(mdn, images, 5, refine_steps=1)
+
+
+def test_pose_log_likelihood_is_the_importance_sampling_estimate():
+    """log (1/S) sum_s exp(-d_pose(f(z_s, x), y) / T) N(z_s; 0, I) / q(z_s | y), z_s ~ q(z | y), pose by pose."""
+    from reloc.sampling import image_features, pose_log_likelihood, prepare_images
+
+    model = tiny_model().eval()
+    image = np.random.default_rng(3).integers(0, 255, (16, 16, 3), dtype=np.uint8)
+    feats = image_features(model, prepare_images(image, model.config, torch.device("cpu")))
+    R = random_rotations(5, seed=4)
+    t = torch.tensor(np.random.default_rng(4).normal(size=(5, 3)), dtype=torch.float32)
+    S, T = 3, 0.7
+    got = pose_log_likelihood(model, feats, R.double().numpy(), t.double().numpy(), samples=S, temperature=T,
+                              generator=torch.Generator().manual_seed(9))
+    assert got.shape == (5,) and np.isfinite(got).all()
+    with torch.no_grad():
+        t_n = model.normalize_t(t)
+        mu, logvar = model.encode(R, t_n)
+        eps = torch.randn(5, S, mu.shape[1], generator=torch.Generator().manual_seed(9))
+        std = (0.5 * logvar).exp()
+        want = []
+        for i in range(5):
+            terms = []
+            for s in range(S):
+                z = mu[i] + std[i] * eps[i, s]
+                R_hat, t_hat = model.decode(feats, z[None, None])
+                d = (torch.linalg.matrix_norm(R_hat[0, 0] - R[i]) + 4.0 * torch.linalg.norm(t_hat[0, 0] - t_n[i]))
+                log_p = torch.distributions.Normal(0.0, 1.0).log_prob(z).sum()
+                log_q = torch.distributions.Normal(mu[i], std[i]).log_prob(z).sum()
+                terms.append(-d / T + log_p - log_q)
+            want.append(torch.logsumexp(torch.stack(terms), 0) - np.log(S))
+    np.testing.assert_allclose(got, torch.stack(want).double().numpy(), rtol=1e-4, atol=1e-4)
+
+
+def test_pose_log_likelihood_needs_a_cvae_and_valid_settings():
+    from reloc.sampling import pose_log_likelihood
+
+    feats = torch.zeros(1, 8)
+    R, t = np.eye(3)[None], np.zeros((1, 3))
+    with pytest.raises(InputError, match="--likelihood-samples"):
+        pose_log_likelihood(tiny_model(), feats, R, t, samples=0)
+    with pytest.raises(InputError, match="--likelihood-temperature"):
+        pose_log_likelihood(tiny_model(), feats, R, t, temperature=0.0)
+    torch.manual_seed(0)
+    mdn = build_model("mdn", TINY, NORM)
+    with pytest.raises(InputError, match="own likelihood needs a cvae checkpoint; this one is 'mdn'"):
+        pose_log_likelihood(mdn, feats, R, t)
