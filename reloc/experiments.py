@@ -39,6 +39,10 @@ def summarize_runs(metrics: list[dict]) -> dict:
     ate_num = sum(m["ate_rmse_m"] ** 2 * m["ate_frames"] for m in metrics if m["ate_rmse_m"] is not None)
     ate_den = sum(m["ate_frames"] for m in metrics if m["ate_rmse_m"] is not None)
     single = [m["single_frame_median_translation_after_convergence_m"] for m in metrics]
+    # Per run: its ATE against its own single-image median. The pooled ATE is an RMSE over every run's frames,
+    # so one run that follows a wrong copy of the room for a stretch can carry it; these say how many do.
+    paired = [(m["ate_rmse_m"], s) for m, s in zip(metrics, single, strict=True)
+              if m["ate_rmse_m"] is not None and s is not None]
     single = [s for s in single if s is not None]
     return {
         "converging_rate": float(np.mean([c is not None for c in conv])),
@@ -47,6 +51,8 @@ def summarize_runs(metrics: list[dict]) -> dict:
         "median_recovery_frames": _median_or_none(rec),
         "ate_rmse_m": math.sqrt(ate_num / ate_den) if ate_den else None,
         "single_frame_median_translation_m": float(np.median(single)) if single else None,
+        "median_run_ate_m": float(np.median([a for a, _ in paired])) if paired else None,
+        "runs_ate_below_single_frame_median": float(np.mean([a < s for a, s in paired])) if paired else None,
         "convergence_frames": conv,
         "recovery_frames": rec,
     }
@@ -86,9 +92,15 @@ def format_table(result: dict) -> str:
         return "fail" if v is None else format(v, spec)
 
     lines = [f"{'proposal':<10} {'converging':>10} {'recovered':>10} {'median conv.':>13} {'median recov.':>14} "
-             f"{'ATE (m)':>8}"]
+             f"{'ATE (m)':>8} {'run median':>10} {'runs < single':>13}"]
     for name, s in result["proposals"].items():
+        below = s.get("runs_ate_below_single_frame_median")
         lines.append(f"{name:<10} {s['converging_rate']:>10.0%} {s['recovery_rate']:>10.0%} "
                      f"{f(s['median_convergence_frame'], '.1f'):>13} {f(s['median_recovery_frames'], '.1f'):>14} "
-                     f"{f(s['ate_rmse_m'], '.3f'):>8}")
+                     f"{f(s['ate_rmse_m'], '.3f'):>8} {f(s.get('median_run_ate_m'), '.3f'):>10} "
+                     f"{f(below, '.0%'):>13}")
+    first, s = next(iter(result["proposals"].items()))
+    lines.append(f"single-image median error after convergence ({first} runs, median over runs): "
+                 f"{f(s.get('single_frame_median_translation_m'), '.3f')} m; 'runs < single': runs whose ATE is "
+                 "below their own single-image median")
     return "\n".join(lines)

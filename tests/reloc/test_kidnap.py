@@ -1,5 +1,7 @@
 import json
 
+import numpy as np
+
 from reloc.cli import main
 from reloc.experiments import _median_or_none, summarize_runs
 
@@ -18,6 +20,15 @@ def test_summarize_runs_rates():
     assert s["converging_rate"] == 0.5 and s["recovery_rate"] == 0.5
     assert s["median_recovery_frames"] is None  # median of [4, inf] is inf -> written null
     assert abs(s["ate_rmse_m"] - 0.1) < 1e-12
+    assert s["median_run_ate_m"] is None and s["runs_ate_below_single_frame_median"] is None
+
+
+def test_one_bad_run_carries_the_pooled_ate_but_not_the_per_run_figures():
+    runs = [{"ate_frames": 100, "converged_frame": 0, "recovery_frames": [4], "ate_rmse_m": a,
+             "single_frame_median_translation_after_convergence_m": 0.1} for a in (0.05, 0.06, 0.07, 2.0)]
+    s = summarize_runs(runs)
+    assert abs(s["ate_rmse_m"] - np.sqrt(np.mean(np.square([0.05, 0.06, 0.07, 2.0])))) < 1e-12  # ~1.0 m
+    assert s["median_run_ate_m"] == 0.065 and s["runs_ate_below_single_frame_median"] == 0.75
 
 
 def test_kidnap_cli_oracle(tmp_path, capsys):
