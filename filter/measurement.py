@@ -191,6 +191,14 @@ def density_likelihood(log_p_N: np.ndarray, log_p_ref_K: np.ndarray, outlier_wei
                          n_samples=len(ref))
 
 
+def top_mode_share(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: float) -> float:
+    """The share of the samples in their largest mode (the clustering of the mode-balanced KDE): 1 for a
+    unimodal sample set, about 1/K for K equal modes."""
+    if len(R_M33) == 0:
+        return 0.0
+    return float(np.bincount(_sample_modes(R_M33, t_M3, cell_m, rot_deg)).max() / len(R_M33))
+
+
 def _sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: float) -> np.ndarray:
     """Mode label 0..K-1 of every sample: the clustering of the particle estimate, with equal weights."""
     from .estimate import rotation_groups, translation_components

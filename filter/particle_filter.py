@@ -48,7 +48,7 @@ import numpy as np
 from .errors import FilterError
 from .estimate import Hypothesis, cluster_hypotheses
 from .kernels import rotation_errors
-from .measurement import density_likelihood, kde_likelihood
+from .measurement import density_likelihood, kde_likelihood, top_mode_share
 from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
 from .resample import BACKENDS, METHODS, resample_indexes
@@ -130,6 +130,11 @@ class FilterConfig:
     # outweigh the belief they joined: a few frames of a model that has lost the true mode no longer hand the
     # belief to its wrong modes, at the cost of about log(1/w) / (beta log(1/eps)) frames of recovery.
     injection_weight: float = 1.0
+    # Inject only from frames whose proposal samples are unambiguous: their largest mode (the clustering of the
+    # mode-balanced KDE, on up to kde_max_samples of them) holds at least this share (0 = every frame, the
+    # book's rule). A view that fits several copies of the room proposes all of them, and particles injected
+    # there can start the filter on a wrong copy; a kidnapped robot waits for a view that names its place.
+    injection_min_top_share: float = 0.0
     # --- resampling
     resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
     resample_backend: str = "numpy"  # "numpy" (vectorised, same draws) | "filterpy" (see resample.py)
@@ -180,6 +185,7 @@ class FilterConfig:
         if not 0 < self.injection_weight <= 1:
             bad("injection_weight", "a number in (0, 1]")
         for name in ("constant_injection", "max_injection", "ess_threshold", "hypothesis_min_weight",
+                     "injection_min_top_share",
                      "converged_weight", "cluster_min_cell_weight", "estimate_persistence"):
             if not 0 <= getattr(self, name) <= 1:
                 bad(name, "a number in [0, 1]")
@@ -431,6 +437,11 @@ class ParticleFilter:
         t4 = clock()
 
         n_inj = int(round(self.injection_fraction() * N)) if pR is not None and len(pR) else 0
+        if n_inj and c.injection_min_top_share > 0:
+            m = len(pR) if c.kde_max_samples is None else min(len(pR), c.kde_max_samples)
+            sub = self.rng.choice(len(pR), size=m, replace=False) if m < len(pR) else slice(None)
+            if top_mode_share(pR[sub], pt[sub], c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
+                n_inj = 0
         resampled = ess < c.ess_threshold * N or n_inj > 0
         if resampled:
             idx = resample_indexes(w, self.rng, c.resample_method, c.resample_backend)

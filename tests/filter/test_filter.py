@@ -89,7 +89,8 @@ def test_garbage_inputs_raise_filter_error():
 @pytest.mark.parametrize("field, value", [("n_particles", 0), ("outlier_weight", 0.0), ("outlier_weight", 1.0),
                                           ("injection", "sometimes"), ("resample_method", "magic"),
                                           ("alpha_fast", 0.0), ("likelihood_power", 1.5),
-                                          ("bandwidth_rot_deg", -1.0), ("max_injection", 2.0)])
+                                          ("bandwidth_rot_deg", -1.0), ("max_injection", 2.0),
+                                          ("injection_min_top_share", 1.5)])
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(FilterError, match=f"FilterConfig.{field}"):
         FilterConfig(**{field: value})
@@ -261,3 +262,18 @@ def test_a_caller_density_of_the_wrong_shape_or_never_finite_raises():
         pf.step(None, *samples, meas_log_density=lambda R, t: np.zeros(3))
     with pytest.raises(FilterError, match="not finite at any reference sample"):
         pf.step(None, *samples, meas_log_density=lambda R, t: np.full(len(t), np.nan))
+
+
+def test_injection_waits_for_an_unambiguous_frame():
+    """injection_min_top_share: no particles from a frame whose samples split between look-alike modes."""
+    rng = np.random.default_rng(5)
+    two = np.array([pose(40.0, 0.0, 0.0), pose(41.2, 0.0, 0.0)])
+    kw = dict(injection="constant", constant_injection=0.2, injection_min_top_share=0.8)
+    pf, _ = _filter(**kw)
+    r = pf.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
+    assert r.n_injected == 0  # the largest mode holds about half of the samples
+    r = pf.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two[:1], 300, rng))
+    assert r.n_injected == 100  # one mode: the frame names its place
+    off, _ = _filter(**{**kw, "injection_min_top_share": 0.0})
+    r = off.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
+    assert r.n_injected == 100  # the book's rule injects from every frame
