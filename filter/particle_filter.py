@@ -130,11 +130,22 @@ class FilterConfig:
     # outweigh the belief they joined: a few frames of a model that has lost the true mode no longer hand the
     # belief to its wrong modes, at the cost of about log(1/w) / (beta log(1/eps)) frames of recovery.
     injection_weight: float = 1.0
-    # Inject only from frames whose proposal samples are unambiguous: their largest mode (the clustering of the
-    # mode-balanced KDE, on up to kde_max_samples of them) holds at least this share (0 = every frame, the
-    # book's rule). A view that fits several copies of the room proposes all of them, and particles injected
-    # there can start the filter on a wrong copy; a kidnapped robot waits for a view that names its place.
+    # Ambiguity gate (off by default: 0 injects from every frame, the book's rule). Inject only from frames whose
+    # proposal samples are unambiguous: their largest mode (the clustering of the mode-balanced KDE, on up to
+    # kde_max_samples of them) holds at least this share. A view that fits several copies of the room proposes
+    # the copies the network happens to find, and particles injected there can start the filter on a wrong
+    # copy; with the gate a kidnapped robot waits for a view that names its place. The price: a robot carried
+    # into a region with no unique view keeps its old belief until it sees one (see the patience below).
+    # On the 40 tuning sequences (v4 model, three filter seeds) 0.8 gave ATE 0.096-0.101 m against 0.128-0.133
+    # m without the gate, recovery unchanged (median 4 frames); 0.7 / 0.9 gave 0.102 / 0.096 m; 0.5 let one run
+    # follow a wrong copy (0.41 m). ``docs/results/filter_ambiguity_gate.yaml`` turns it on.
     injection_min_top_share: float = 0.0
+    # With the gate on: after this many consecutive frames that wanted to inject and were held back, inject
+    # anyway (particles at every copy the ambiguous frame proposes), so a robot in a region with no unique view
+    # re-localises onto its copies instead of staying lost. None: wait for an unambiguous frame however long.
+    # On the tuning sequences every patience tried (5, 10, 20, 50 frames) brought back the wrong-copy run
+    # (ATE 0.30-0.42 m): the learned posterior misses the true copy for longer than that.
+    injection_gate_patience: int | None = None
     # --- resampling
     resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
     resample_backend: str = "numpy"  # "numpy" (vectorised, same draws) | "filterpy" (see resample.py)
@@ -193,6 +204,9 @@ class FilterConfig:
             bad("kde_max_samples", "None or an integer >= 1")
         if not self.kde_n_reference >= 1:
             bad("kde_n_reference", "an integer >= 1")
+        if self.injection_gate_patience is not None and not (isinstance(self.injection_gate_patience, int)
+                                                             and self.injection_gate_patience >= 0):
+            bad("injection_gate_patience", "None or an integer >= 0")
         if not self.seed_spread_scale >= 0:
             bad("seed_spread_scale", "a number >= 0")
         if self.injection not in INJECTION_MODES:
@@ -296,6 +310,7 @@ class ParticleFilter:
         self.w_slow: float | None = None  # Augmented-MCL averages; set by the first measurement
         self.w_fast: float | None = None
         self._last_estimate: np.ndarray | None = None  # T_world_cam reported by the previous step
+        self._held_back = 0  # consecutive frames whose injection the ambiguity gate held back
 
     # ---- state ---------------------------------------------------------------------------------------------
     @property
@@ -330,6 +345,7 @@ class ParticleFilter:
         self._ps = ParticleSet(R_p, t_p, np.full(N, -math.log(N)))
         self.w_slow = self.w_fast = None
         self._last_estimate = None
+        self._held_back = 0
 
     def injection_fraction(self) -> float:
         c = self.config
@@ -437,11 +453,15 @@ class ParticleFilter:
         t4 = clock()
 
         n_inj = int(round(self.injection_fraction() * N)) if pR is not None and len(pR) else 0
-        if n_inj and c.injection_min_top_share > 0:
+        if n_inj and c.injection_min_top_share > 0 and (c.injection_gate_patience is None
+                                                        or self._held_back < c.injection_gate_patience):
             m = len(pR) if c.kde_max_samples is None else min(len(pR), c.kde_max_samples)
             sub = self.rng.choice(len(pR), size=m, replace=False) if m < len(pR) else slice(None)
             if top_mode_share(pR[sub], pt[sub], c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
                 n_inj = 0
+                self._held_back += 1
+        if n_inj or self.injection_fraction() == 0:
+            self._held_back = 0
         resampled = ess < c.ess_threshold * N or n_inj > 0
         if resampled:
             idx = resample_indexes(w, self.rng, c.resample_method, c.resample_backend)

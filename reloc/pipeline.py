@@ -67,7 +67,10 @@ class LocalizeConfig:
             self.filter = FilterConfig(**self.filter)
 
     def filter_config(self) -> FilterConfig:
-        return replace(self.filter, injection=self.injection, seed=self.seed)
+        cfg = replace(self.filter, injection=self.injection, seed=self.seed)
+        if self.proposal == "uniform":  # uniform samples are ambiguous by design: the gate is for posteriors
+            cfg = replace(cfg, injection_min_top_share=0.0)
+        return cfg
 
 
 class SampleSource:

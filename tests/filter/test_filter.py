@@ -268,7 +268,7 @@ def test_injection_waits_for_an_unambiguous_frame():
     """injection_min_top_share: no particles from a frame whose samples split between look-alike modes."""
     rng = np.random.default_rng(5)
     two = np.array([pose(40.0, 0.0, 0.0), pose(41.2, 0.0, 0.0)])
-    kw = dict(injection="constant", constant_injection=0.2, injection_min_top_share=0.8)
+    kw = dict(injection="constant", constant_injection=0.2, injection_min_top_share=0.8, injection_gate_patience=None)
     pf, _ = _filter(**kw)
     r = pf.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
     assert r.n_injected == 0  # the largest mode holds about half of the samples
@@ -277,3 +277,13 @@ def test_injection_waits_for_an_unambiguous_frame():
     off, _ = _filter(**{**kw, "injection_min_top_share": 0.0})
     r = off.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
     assert r.n_injected == 100  # the book's rule injects from every frame
+
+
+def test_the_ambiguity_gate_gives_way_after_its_patience():
+    rng = np.random.default_rng(6)
+    two = np.array([pose(40.0, 0.0, 0.0), pose(41.2, 0.0, 0.0)])
+    pf, _ = _filter(injection="constant", constant_injection=0.2, injection_min_top_share=0.8,
+                    injection_gate_patience=2)
+    injected = [pf.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng)).n_injected
+                for _ in range(5)]
+    assert injected == [0, 0, 100, 0, 0]  # two frames held back, then one injection; the count starts again

@@ -33,3 +33,16 @@ def test_bad_files_name_the_file_and_the_field(tmp_path, text, match):
 def test_a_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(InputError, match="cannot read filter config"):
         load_filter_yaml(tmp_path / "nope.yaml")
+
+
+@pytest.mark.parametrize("name", ["filter_previous_defaults.yaml", "filter_ambiguity_gate.yaml"])
+def test_the_filter_configs_the_readme_names_load(name):
+    """The README's kidnap commands pass these with --filter-config: they must stay valid FilterConfigs."""
+    from pathlib import Path
+
+    from reloc.config import load_filter_yaml
+
+    cfg = load_filter_yaml(Path(__file__).resolve().parents[2] / "docs" / "results" / name)
+    assert cfg.n_particles == 2000
+    if name == "filter_ambiguity_gate.yaml":
+        assert cfg.injection_min_top_share == 0.8 and cfg.injection_gate_patience is None

@@ -68,3 +68,12 @@ def test_localize_cli_refuses_the_cvae_likelihood_without_a_model(tmp_path, caps
     assert rc == 2
     assert "--measurement cvae needs a cvae checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_the_ambiguity_gate_is_for_posterior_proposals_only():
+    from filter import FilterConfig
+
+    gated = FilterConfig(injection_min_top_share=0.8)
+    assert LocalizeConfig(filter=gated).filter_config().injection_min_top_share == 0.8
+    # Uniform samples are ambiguous by design: the AMCL baseline keeps injecting from every frame.
+    assert LocalizeConfig(proposal="uniform", filter=gated).filter_config().injection_min_top_share == 0.0
