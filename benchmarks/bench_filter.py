@@ -54,6 +54,8 @@ def main() -> int:
     ap.add_argument("--force-resample", action="store_true")
     ap.add_argument("--mode-weight-power", type=float, default=FilterConfig.mode_weight_power,
                     help="1 = the plain KDE (no clustering of the samples)")
+    ap.add_argument("--injection-min-top-share", type=float, default=FilterConfig.injection_min_top_share,
+                    help="the ambiguity gate (0.8 in docs/results/filter_ambiguity_gate.yaml; 0 = off)")
     args = ap.parse_args()
 
     rng = np.random.default_rng(0)
@@ -63,7 +65,8 @@ def main() -> int:
     inc = _pose(0.5 / 15, 0.0, 0.3 / 15, z=0.0)
     cfg = FilterConfig(n_particles=args.particles, n_threads=args.threads, kde_max_samples=args.kde_max_samples,
                        resample_backend=args.resample_backend, ess_threshold=1.0 if args.force_resample else 0.5,
-                       mode_weight_power=args.mode_weight_power)
+                       mode_weight_power=args.mode_weight_power,
+                       injection_min_top_share=args.injection_min_top_share)
     pf = ParticleFilter(cfg)
     T = _pose(0.4, 0.3, 0.2)
     rows = []
