@@ -4,14 +4,16 @@ Augmented-MCL re-injection from proposal samples.
 One ``step`` runs, in this order:
 1. predict: every particle moves by ``T_prev_cur`` plus AMCL-style noise (``motion.py``);
 2. weight: particle i gets l_i^beta, l_i the normalised KDE likelihood of this frame's measurement samples
-   (``measurement.py``); the mean of l^beta under the prior weights (the "mean likelihood", ~1 while
-   tracking, ``outlier_weight ** beta`` when every particle is far from every sample) updates w_slow/w_fast;
+   (``measurement.py``), or of a density the caller evaluates (``meas_log_density``, e.g. the CVAE's own);
+   the mean of l^beta under the prior weights (the "mean likelihood", ~1 while tracking,
+   ``outlier_weight ** beta`` when every particle is far from every sample) updates w_slow/w_fast;
 3. estimate: hypotheses from the weighted posterior (``estimate.py``), before resampling and injection
    (resampling only adds Monte-Carlo noise; injection changes the distribution on purpose);
 4. resample when the effective sample size is below ``ess_threshold * N`` or particles are injected; the
    injected particles are proposal samples of THIS frame (the next predict moves them on with the odometry
    like every other particle), perturbed by ``seed_spread_scale`` kernel bandwidths, and replace random
-   slots of the resampled set; then all weights are 1/N.
+   slots of the resampled set; then all weights are 1/N. With the ambiguity gate on
+   (``injection_min_top_share``), a frame whose proposal samples split between modes injects nothing.
 
 Tempering (``likelihood_power`` beta = 0.3 by default). The samples of consecutive frames come from one
 network looking at nearly the same image: they are far from independent measurements, and multiplying
@@ -250,6 +252,7 @@ class StepResult:
     w_fast: float | None  # Augmented-MCL running averages of the mean likelihood after this step (None
     w_slow: float | None  # until the first frame with a valid sample)
     n_injected: int  # particles replaced by proposal samples in this step
+    injection_held_back: bool  # Augmented MCL wanted to inject, the ambiguity gate held it back
     resampled: bool
     mean_likelihood: float | None  # sum_i w_prior_i * l_i; None when the frame had no valid sample
     n_samples_used: int  # measurement samples that entered the KDE (after dropping NaN rows, subsampling)
@@ -453,12 +456,13 @@ class ParticleFilter:
         t4 = clock()
 
         n_inj = int(round(self.injection_fraction() * N)) if pR is not None and len(pR) else 0
+        held_back = False
         if n_inj and c.injection_min_top_share > 0 and (c.injection_gate_patience is None
                                                         or self._held_back < c.injection_gate_patience):
             m = len(pR) if c.kde_max_samples is None else min(len(pR), c.kde_max_samples)
             sub = self.rng.choice(len(pR), size=m, replace=False) if m < len(pR) else slice(None)
             if top_mode_share(pR[sub], pt[sub], c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
-                n_inj = 0
+                n_inj, held_back = 0, True
                 self._held_back += 1
         if n_inj or self.injection_fraction() == 0:
             self._held_back = 0
@@ -480,5 +484,6 @@ class ParticleFilter:
         return StepResult(estimate=top, hypotheses=hyps,
                           n_hypotheses=sum(h.weight >= c.hypothesis_min_weight for h in hyps),
                           converged=bool(converged), ess=ess, w_fast=self.w_fast, w_slow=self.w_slow,
-                          n_injected=n_inj, resampled=bool(resampled), mean_likelihood=mean_lik,
+                          n_injected=n_inj, injection_held_back=held_back, resampled=bool(resampled),
+                          mean_likelihood=mean_lik,
                           n_samples_used=n_used, timings_ms={k: v * 1e3 for k, v in timings.items()})

@@ -243,6 +243,8 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         t_err, r_err = (float(v[0]) for v in pose_errors(T_est[i:i + 1], T_gt[i:i + 1]))
         if res.n_injected > 0:
             frame_events.append(f"re-injection: {res.n_injected} particles from the {cfg.proposal} proposal")
+        if res.injection_held_back:
+            frame_events.append("re-injection held back: the view is ambiguous (ambiguity gate)")
         if res.converged and not was_converged:
             frame_events.append("converged")
         if was_converged and not res.converged:

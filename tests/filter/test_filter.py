@@ -271,9 +271,9 @@ def test_injection_waits_for_an_unambiguous_frame():
     kw = dict(injection="constant", constant_injection=0.2, injection_min_top_share=0.8, injection_gate_patience=None)
     pf, _ = _filter(**kw)
     r = pf.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
-    assert r.n_injected == 0  # the largest mode holds about half of the samples
+    assert r.n_injected == 0 and r.injection_held_back  # the largest mode holds about half of the samples
     r = pf.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two[:1], 300, rng))
-    assert r.n_injected == 100  # one mode: the frame names its place
+    assert r.n_injected == 100 and not r.injection_held_back  # one mode: the frame names its place
     off, _ = _filter(**{**kw, "injection_min_top_share": 0.0})
     r = off.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
     assert r.n_injected == 100  # the book's rule injects from every frame
