@@ -258,7 +258,8 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         w_ratio = res.w_fast / res.w_slow if res.w_slow and res.w_fast is not None else None
         per_frame.append({"t_err_m": t_err, "r_err_deg": r_err, "n_hypotheses": int(res.n_hypotheses),
                           "converged": bool(res.converged), "ess": float(res.ess),
-                          "n_injected": int(res.n_injected), "top_weight": float(res.estimate.weight)})
+                          "n_injected": int(res.n_injected), "injection_held_back": bool(res.injection_held_back),
+                          "top_weight": float(res.estimate.weight)})
         recorder.log_frame(FrameLog(
             index=i, timestamp=frame.timestamp, image=frame.image, intrinsics=frame.intrinsics,
             T_world_cam_gt=frame.T_world_cam, T_world_cam_est=res.estimate.T_world_cam,
