@@ -171,6 +171,13 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     return KdeLikelihood(log_l_N=log_l, n_samples=M)
 
 
+def logsumexp(x: np.ndarray) -> float:
+    """log sum exp of a 1-D array, max-shifted. By hand: scipy.special.logsumexp spends ~0.1 ms on array-API
+    dispatch for 2000 numbers (the filter calls this twice a step)."""
+    m = float(x.max())
+    return m + math.log(float(np.exp(x - m).sum()))
+
+
 def density_likelihood(log_p_N: np.ndarray, log_p_ref_K: np.ndarray, outlier_weight: float) -> KdeLikelihood:
     """The normalised likelihood of the KDE's form, l_i = (1 - eps) p(x_i) / p_bar + eps, for a density the
     caller evaluates itself (for example a generative model's own estimate of p(pose | image)).
@@ -184,8 +191,7 @@ def density_likelihood(log_p_N: np.ndarray, log_p_ref_K: np.ndarray, outlier_wei
     ref = ref[np.isfinite(ref)]
     if len(ref) == 0:
         raise FilterError("density_likelihood: the density is not finite at any reference sample")
-    m = float(ref.max())
-    log_p_bar = m + math.log(float(np.mean(np.exp(ref - m))))
+    log_p_bar = logsumexp(ref) - math.log(len(ref))
     eps = float(outlier_weight)
     return KdeLikelihood(log_l_N=np.logaddexp(math.log1p(-eps) + (log_p_N - log_p_bar), math.log(eps)),
                          n_samples=len(ref))

@@ -50,7 +50,7 @@ import numpy as np
 from .errors import FilterError
 from .estimate import Hypothesis, cluster_hypotheses
 from .kernels import rotation_errors
-from .measurement import density_likelihood, kde_likelihood, top_mode_share
+from .measurement import density_likelihood, kde_likelihood, logsumexp, top_mode_share
 from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
 from .resample import BACKENDS, METHODS, resample_indexes
@@ -259,12 +259,6 @@ class StepResult:
     timings_ms: dict[str, float] = field(default_factory=dict)  # wall time of each part of the step
 
 
-def _logsumexp(x: np.ndarray) -> float:
-    # By hand: scipy.special.logsumexp spends ~0.1 ms on array-API dispatch for 2000 numbers.
-    m = float(x.max())
-    return m + math.log(float(np.exp(x - m).sum()))
-
-
 def _check_samples(R, t, name: str, cfg: FilterConfig) -> tuple[np.ndarray, np.ndarray]:
     """Valid (R (M, 3, 3), t (M, 3)) float64 rows of a sample set.
 
@@ -437,7 +431,7 @@ class ParticleFilter:
             kde = self._weigh(R, t, mR, mt, log_density)
             n_used = kde.n_samples
             log_post = log_w + c.likelihood_power * kde.log_l_N
-            log_evidence = _logsumexp(log_post)  # log sum_i w_prior_i l_i^beta (log_w is normalised)
+            log_evidence = logsumexp(log_post)  # log sum_i w_prior_i l_i^beta (log_w is normalised)
             log_w = log_post - log_evidence
             mean_lik = math.exp(log_evidence)
             if self.w_slow is None:
@@ -455,7 +449,8 @@ class ParticleFilter:
         converged = top.weight >= c.converged_weight and top.trans_std_m < c.converged_trans_std_m
         t4 = clock()
 
-        n_inj = int(round(self.injection_fraction() * N)) if pR is not None and len(pR) else 0
+        inj_fraction = self.injection_fraction()
+        n_inj = int(round(inj_fraction * N)) if pR is not None and len(pR) else 0
         held_back = False
         if n_inj and c.injection_min_top_share > 0 and (c.injection_gate_patience is None
                                                         or self._held_back < c.injection_gate_patience):
@@ -464,7 +459,7 @@ class ParticleFilter:
             if top_mode_share(pR[sub], pt[sub], c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
                 n_inj, held_back = 0, True
                 self._held_back += 1
-        if n_inj or self.injection_fraction() == 0:
+        if n_inj or inj_fraction == 0:
             self._held_back = 0
         resampled = ess < c.ess_threshold * N or n_inj > 0
         if resampled:
@@ -476,7 +471,7 @@ class ParticleFilter:
                 R[slots], t[slots] = draw_from_samples(pR, pt, n_inj, self.rng, *self._spread())
                 if c.injection_weight < 1.0:
                     log_w[slots] += math.log(c.injection_weight)
-                    log_w -= _logsumexp(log_w)
+                    log_w -= logsumexp(log_w)
         self._ps = ParticleSet(R, t, log_w)
         t5 = clock()
         timings = {"check": t1 - t0, "predict": t2 - t1, "weight": t3 - t2, "estimate": t4 - t3,

@@ -103,7 +103,7 @@ def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
             from exc
     model.inference_precision = ckpt.get("inference_precision", "fp32")
     model.data_specs = list(ckpt.get("data", []))  # what it was trained on (e.g. a synthetic scene's spec)
-    model.loss_weights = (train_cfg.lambda_r, train_cfg.lambda_t)  # d_pose of its own likelihood (reloc.sampling)
+    model.train_config = train_cfg  # its d_pose weights score poses in its own likelihood (reloc.sampling)
     return model
 
 

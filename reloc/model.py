@@ -123,7 +123,7 @@ class PosePosterior(nn.Module):
         raise InputError(f"latent refinement needs a cvae checkpoint; this one is {self.method!r}")
 
     def pose_log_likelihood(self, feats_1F: torch.Tensor, R_N33: torch.Tensor, t_n_N3: torch.Tensor, *,
-                            samples: int, temperature: float, lambda_r: float, lambda_t: float,
+                            samples: int, temperature: float, cfg: TrainConfig,
                             generator: torch.Generator | None = None) -> torch.Tensor:
         """The model's own log p(pose | image) (see CVAEPosePosterior); only a CVAE has the encoder it needs."""
         raise InputError(f"the CVAE's own likelihood needs a cvae checkpoint; this one is {self.method!r}")
@@ -261,17 +261,16 @@ class CVAEPosePosterior(PosePosterior):
             R, t_n = self.decode(feats_BF, z)
         return R, t_n
 
-    def pose_log_likelihood(self, feats_1F, R_N33, t_n_N3, *, samples, temperature, lambda_r, lambda_t,
-                            generator=None):
+    def pose_log_likelihood(self, feats_1F, R_N33, t_n_N3, *, samples, temperature, cfg, generator=None):
         """Importance-sampling estimate of log p(y | x) for N poses y of ONE image x (features (1, F)):
 
             log p(y | x) ~ log (1/S) sum_s p(y | z_s, x) p(z_s) / q(z_s | y),   z_s ~ q(z | y),
 
         with the decoder likelihood the training loss implies, p(y | z, x) ∝ exp(-d_pose(f(z, x), y) / T)
-        (d_pose = lambda_r |R_hat - R|_F + lambda_t |t_hat - t|_2 in the normalised frame, T = ``temperature``;
-        T = 1 is the loss itself), up to a constant shared by every pose of the image. Unlike a density
-        estimate of prior samples, it scores a pose where the prior draws happen to miss it: the encoder
-        names that pose's own region of latent space, and the decoder says whether the image supports it.
+        (``pose_distance`` with the weights of ``cfg``, the training config; T = ``temperature``, T = 1 is the
+        loss itself), up to a constant shared by every pose of the image. Unlike a density estimate of prior
+        samples, it scores a pose where the prior draws happen to miss it: the encoder names that pose's own
+        region of latent space, and the decoder says whether the image supports it.
         Cost: N encoder and N * S decoder rows (S = 1: ~6 ms for N = 2000 on 2 CPU threads).
         """
         mu, logvar = self.encode(R_N33, t_n_N3)
@@ -279,9 +278,7 @@ class CVAEPosePosterior(PosePosterior):
         eps = torch.randn(N, samples, d, device=mu.device, dtype=mu.dtype, generator=generator)
         z = mu.unsqueeze(1) + (0.5 * logvar).exp().unsqueeze(1) * eps
         R_hat, t_hat = self.decode(feats_1F.float(), z.reshape(1, N * samples, d))
-        R_hat, t_hat = R_hat.reshape(N, samples, 3, 3), t_hat.reshape(N, samples, 3)
-        dist = (lambda_r * torch.linalg.matrix_norm(R_hat - R_N33.unsqueeze(1))
-                + lambda_t * torch.linalg.vector_norm(t_hat - t_n_N3.unsqueeze(1), dim=-1))
+        dist, _, _ = pose_distance(R_hat.reshape(N, samples, 3, 3), t_hat.reshape(N, samples, 3), R_N33, t_n_N3, cfg)
         # log p(z) - log q(z | y) for z = mu + sigma eps; the (2 pi)^(-d/2) factors cancel.
         log_ratio = -0.5 * z.square().sum(-1) + 0.5 * eps.square().sum(-1) + 0.5 * logvar.sum(-1, keepdim=True)
         return torch.logsumexp(log_ratio - dist / temperature, dim=1) - math.log(samples)

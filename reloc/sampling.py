@@ -151,11 +151,9 @@ def pose_log_likelihood(model: PosePosterior, feats_1F: torch.Tensor, R_N33: np.
     device = feats_1F.device
     R = torch.as_tensor(np.asarray(R_N33), dtype=torch.float32, device=device)
     t = torch.as_tensor(np.asarray(t_N3), dtype=torch.float32, device=device)
-    default = TrainConfig()  # a model built in this process (not loaded) has no stored loss weights
-    lambda_r, lambda_t = getattr(model, "loss_weights", (default.lambda_r, default.lambda_t))
+    cfg = getattr(model, "train_config", None) or TrainConfig()  # a model built here (not loaded) has none
     out = model.pose_log_likelihood(feats_1F, R, model.normalize_t(t), samples=int(samples),
-                                    temperature=float(temperature), lambda_r=lambda_r, lambda_t=lambda_t,
-                                    generator=generator)
+                                    temperature=float(temperature), cfg=cfg, generator=generator)
     return out.double().cpu().numpy()
 
 

@@ -245,6 +245,7 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     model.eval()
     model.inference_precision = precision
     model.data_specs = list(data)
+    model.train_config = train_cfg  # as load_checkpoint sets it (reloc.sampling.pose_log_likelihood reads it)
     return TrainResult(model, out, history, precision, ctx.is_main)
 
 
