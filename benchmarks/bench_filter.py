@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_filter.py [--frames 400] [--threads 2] [--particles 2000] [--samples 1000]
 
 The scene is built here (no dependency on sequences/): a robot driving a smooth path whose view is
-ambiguous between 4 symmetric copies of its pose (lattice translations and a 180-degree turn); samples are
+ambiguous between 4 symmetric copies of its pose (lattice translations and a 180-degree turn; ``--modes 1``
+for an unambiguous view, where every sample and particle is near the truth); samples are
 drawn around the copies, as a CVAE trained on such a scene would give them, and are passed both as the
 measurement and as the proposal (Augmented-MCL injection on). Every step resamples or not as the filter
 decides, so the "resample" column includes steps without a resampling; ``--force-resample`` makes every
@@ -46,7 +47,11 @@ def _samples(modes_K44, m, rng):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=400)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--modes", type=int, default=4, choices=[1, 2, 3, 4],
+                    help="copies of the pose the view fits (1: an unambiguous view, every sample near the truth)")
+    ap.add_argument("--threads", type=int, default=FilterConfig.n_threads,
+                    help="KDE threads (default: the filter's; the machine has 2 cores, and a second KDE thread "
+                         "costs more than it saves on this VM)")
     ap.add_argument("--particles", type=int, default=2000)
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--kde-max-samples", type=int, default=FilterConfig.kde_max_samples)
@@ -62,6 +67,7 @@ def main() -> int:
     G = np.tile(np.eye(4), (4, 1, 1))
     G[1, 0, 3], G[2, 1, 3] = 1.2, 1.2
     G[3, :3, :3] = Rotation.from_euler("z", math.pi).as_matrix()
+    G = G[:args.modes]
     inc = _pose(0.5 / 15, 0.0, 0.3 / 15, z=0.0)
     cfg = FilterConfig(n_particles=args.particles, n_threads=args.threads, kde_max_samples=args.kde_max_samples,
                        resample_backend=args.resample_backend, ess_threshold=1.0 if args.force_resample else 0.5,
@@ -83,7 +89,7 @@ def main() -> int:
     print(f"filter update: N = {args.particles}, M = {args.samples} (KDE uses {cfg.kde_max_samples}), "
           f"{args.threads} KDE thread(s), resample backend {args.resample_backend}"
           f"{', resampling every step' if args.force_resample else ''}, mode_weight_power "
-          f"{cfg.mode_weight_power}; {len(rows)} steps; "
+          f"{cfg.mode_weight_power}; {args.modes} mode(s); {len(rows)} steps; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print(f"{'part (wall)':<18}{'median':>9}{'p10':>9}{'p90':>9}{'p99':>9}   (ms)")
     for p in parts:

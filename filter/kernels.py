@@ -258,3 +258,26 @@ def grid_components(t_N3, cell_m, w_N, min_cell_weight, group_N, half_neighbours
         c = cell_id[key[i]]
         label[i] = _find(parent, c) if c >= 0 else -1
     return True, label
+
+
+@njit(cache=True, nogil=True)
+def rows_within_reach(Q_N14, box_lo_3, box_hi_3, max_d2):  # pragma: no cover - compiled
+    """Rows of the KDE query features whose translation part (columns 0-2) lies within sqrt(max_d2) of the
+    box [box_lo_3, box_hi_3]: (their indexes, a contiguous copy of them). One pass instead of a dozen numpy
+    calls on a strided (N, 3) view (measured 0.17 ms a column in numpy)."""
+    N = Q_N14.shape[0]
+    idx = np.empty(N, dtype=np.int64)
+    n = 0
+    for i in range(N):
+        d2 = 0.0
+        for a in range(3):
+            q = Q_N14[i, a]
+            d = max(box_lo_3[a] - q, q - box_hi_3[a], 0.0)
+            d2 += d * d
+        if d2 < max_d2:
+            idx[n] = i
+            n += 1
+    out = np.empty((n, Q_N14.shape[1]), dtype=Q_N14.dtype)
+    for r in range(n):
+        out[r] = Q_N14[idx[r]]
+    return idx[:n], out

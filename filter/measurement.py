@@ -41,11 +41,16 @@ instead of a plain one (about 0.2 ms of an update).
 Speed: with all M = 1000 samples the dense N x M pass (matmul, exp, sum) costs ~2.5 ms on this CPU, more
 than the whole 2 ms budget, so at most ``max_samples`` samples (a uniformly random subset, drawn with the
 filter's generator) enter the KDE: an unbiased estimate of the same density, just noisier (256 samples:
-~0.6-0.9 ms). p_bar is estimated at the first ``n_reference`` of those samples (themselves a random subset).
-The rows go through in cache-sized chunks, split across ``n_threads`` threads (numpy releases the GIL in
-matmul and exp). The features are written by one compiled pass each (``kernels.kde_features``; ``_features``
-below is the numpy reference the tests compare it with); the N x M pass stays in numpy, whose vectorised
-float32 exp is faster than anything a plain compiled loop gets from libm.
+~0.6-0.9 ms dense). p_bar is estimated at the first ``n_reference`` of those samples (themselves a random
+subset). In the mode-balanced form each mode's samples meet only the particles within reach of them
+(``_PRUNE_LOG_K``): with the look-alike modes of an ambiguous view most pairs are between a particle and
+a copy 1.2 m away, whose kernel is below exp(-30), and skipping them cuts the pass to ~0.3 ms.
+The rows go through in cache-sized chunks; with ``n_threads`` > 1 and enough pairs they are split across
+threads (numpy releases the GIL in matmul and exp), though on this 2-core VM a second thread costs more
+than it saves (an update measured 1.3 ms with one KDE thread, 2.0 ms with two, for one mode). The features
+are written by one compiled pass each (``kernels.kde_features``; ``_features`` below is the numpy
+reference the tests compare it with); the N x M pass stays in numpy, whose vectorised float32 exp is
+faster than a compiled loop: a numba version with a hand-vectorised exp ran no faster.
 """
 
 from __future__ import annotations
@@ -57,7 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import FilterError
-from .kernels import kde_features
+from .kernels import kde_features, rows_within_reach
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
@@ -90,6 +95,10 @@ def _features(R_N33: np.ndarray, t_N3: np.ndarray, centre_3: np.ndarray, h: floa
     return F
 
 
+_PRUNE_LOG_K = 16.0  # pass 2 of the mode-balanced KDE skips particle-column pairs beyond this (_mode_balanced)
+# Below this many kernel pairs kernel_sums stays on the calling thread: handing a chunk to another thread
+# costs ~0.1 ms on this 2-core VM (500 x 64 pairs: 0.07 ms on one thread, 0.17 ms on two).
+_PARALLEL_MIN_PAIRS = 1 << 18
 _CHUNK_ROWS = 256  # rows of the kernel matrix per pass: 256 x 256 float32 stays in L2 cache
 
 
@@ -118,13 +127,15 @@ def _row_sums(Q: np.ndarray, G_T: np.ndarray, A: np.ndarray | None = None) -> np
 
 def kernel_sums(Q: np.ndarray, G: np.ndarray, n_threads: int = 1, A: np.ndarray | None = None) -> np.ndarray:
     """sum_j exp(q_i . g_j) for query features Q (n, 14) and sample features G (m, 14), float64 (n,);
-    per cluster (n, K) with an assignment matrix ``A`` (m, K)."""
+    weighted by a vector ``A`` (m,), or per cluster (n, K) with an assignment matrix ``A`` (m, K)."""
     G_T = np.ascontiguousarray(G.T)
-    if n_threads <= 1 or len(Q) < 256:
+    if n_threads <= 1 or len(Q) * len(G) < _PARALLEL_MIN_PAIRS:
         return _row_sums(Q, G_T, A)
-    chunks = np.array_split(Q, n_threads)
-    futures = [_pool(n_threads).submit(_row_sums, c, G_T, A) for c in chunks]
-    return np.concatenate([f.result() for f in futures])
+    # The calling thread takes the first chunk itself: handing every chunk to the pool and waiting costs a
+    # thread wake-up more (kernel_sums measured 0.81 ms that way against 0.71 ms, N = 2000, M = 256).
+    first, *rest = np.array_split(Q, n_threads)
+    futures = [_pool(n_threads - 1).submit(_row_sums, c, G_T, A) for c in rest]
+    return np.concatenate([_row_sums(first, G_T, A)] + [f.result() for f in futures])
 
 
 def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarray, samples_t_M3: np.ndarray,
@@ -238,34 +249,54 @@ def _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, eps, n_threads, alpha,
     M = len(G)  # G: the samples' kernel features (M, 14)
     K = int(label_M.max()) + 1
     counts = np.bincount(label_M, minlength=K)
-    # Reference samples for p_bar_k: the first few of every mode (n_reference split by share, >= 16 each).
-    quota = np.minimum(counts, np.maximum(16, np.ceil(n_reference * counts / M).astype(np.int64)))
-    order = np.argsort(label_M, kind="stable")  # samples grouped by mode, in their original order
-    rank = np.arange(M) - (np.cumsum(counts) - counts)[label_M[order]]  # position inside its mode
-    ref = order[rank < quota[label_M[order]]]
-    # Pass 1, the reference samples against their own mode: p_bar_k (each includes itself, so >= 1).
-    onehot = np.zeros((M, K), dtype=np.float32)
-    onehot[np.arange(M), label_M] = 1.0
-    Q_ref = G[ref][:, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 12]]  # reference samples as queries
-    ref_label = label_M[ref]
-    own = kernel_sums(Q_ref, G, 1, onehot)[np.arange(len(ref)), ref_label]
-    p_bar = np.bincount(ref_label, weights=own, minlength=K) / quota
     share = counts / M
-    gain = (share / share.max()) ** alpha * np.minimum(1.0, share / min_fraction) * (1.0 - eps) / p_bar
-    # Pass 2, the particles: one weighted column per mode holding at least min_fraction of the samples, and
-    # one column for all the smaller ones together. Those are scattered samples (often single ones), and
-    # their own columns would make the pass cost grow with their number (up to ~40 on a bad frame); summed
-    # in one column they give the same value wherever at most one of them is within reach of a particle.
+    # Columns of pass 2: one per mode holding at least min_fraction of the samples, and one for all the
+    # smaller ones together. Those are scattered samples (often single ones), and their own columns would
+    # make the pass cost grow with their number (up to ~40 on a bad frame); summed in one column they give
+    # the same value wherever at most one of them is within reach of a particle.
     major = np.flatnonzero(share >= min_fraction)
     column = np.full(K, len(major), dtype=np.int64)
     column[major] = np.arange(len(major))
-    W = np.zeros((M, len(major) + 1), dtype=np.float32)
-    W[np.arange(M), column[label_M]] = gain[label_M]
+    # Samples sorted by (column, mode), stably: every mode and every column is a block of consecutive rows,
+    # and inside a mode the samples keep their original (random) order.
+    order = np.lexsort((label_M, column[label_M]))
+    G, label = G[order], label_M[order]
+    col = column[label]
+    mode_first = np.empty(K, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, label[1:] != label[:-1]])
+    mode_first[label[starts]] = starts
+    # Reference samples for p_bar_k: the first few of every mode (n_reference split by share, >= 16 each).
+    quota = np.minimum(counts, np.maximum(16, np.ceil(n_reference * share).astype(np.int64)))
+    ref = np.flatnonzero(np.arange(M) - mode_first[label] < quota[label])
+    # Pass 1, the reference samples against their own mode: p_bar_k (each includes itself, so >= 1).
+    onehot = np.zeros((M, K), dtype=np.float32)
+    onehot[np.arange(M), label] = 1.0
+    Q_ref = G[ref][:, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 12]]  # reference samples as queries
+    ref_label = label[ref]
+    own = kernel_sums(Q_ref, G, 1, onehot)[np.arange(len(ref)), ref_label]
+    p_bar = np.bincount(ref_label, weights=own, minlength=K) / quota
+    gain = (share / share.max()) ** alpha * np.minimum(1.0, share / min_fraction) * (1.0 - eps) / p_bar
+    # Pass 2, the particles, column by column, each against the particles within reach of its samples only:
+    # log K_ij <= -|t_i - t_j|^2 / (2 h^2) (the rotation factor is <= 1), and a particle whose distance to
+    # the bounding box of a column's translations exceeds sqrt(2 * _PRUNE_LOG_K) bandwidths gets 0 from it
+    # instead of at most M * max(gain) * exp(-16) < 3e-5 (gain <= 1 - eps as p_bar_k >= 1), far below the
+    # floor eps. With the look-alike modes of an ambiguous view (1.2 m apart on the ceiling, 8 bandwidths)
+    # most particles are within reach of one or two modes, and the pass costs about that much less.
     Q = np.empty((len(R_N33), 14), dtype=np.float32)
     kde_features(np.ascontiguousarray(R_N33, dtype=float), np.ascontiguousarray(t_N3, dtype=float), centre, h, s,
                  True, Q, 0)
-    sums = kernel_sums(Q, G, n_threads, W)
-    best = sums[:, 0].copy()  # max over the columns, one by one: a row-wise max over a short axis is slow
-    for k in range(1, sums.shape[1]):
-        np.maximum(best, sums[:, k], out=best)
+    N = len(Q)
+    w_M = gain[label].astype(np.float32)
+    bounds = np.searchsorted(col, np.arange(int(col[-1]) + 2))
+    best = np.zeros(N)
+    for c in range(len(bounds) - 1):
+        rows = slice(bounds[c], bounds[c + 1])
+        if bounds[c + 1] == bounds[c]:
+            continue
+        box = G[rows, :3]
+        idx, Q_near = rows_within_reach(Q, box.min(axis=0), box.max(axis=0), 2.0 * _PRUNE_LOG_K)
+        if len(idx) == N:
+            np.maximum(best, kernel_sums(Q, G[rows], n_threads, w_M[rows]), out=best)
+        elif len(idx):
+            best[idx] = np.maximum(best[idx], kernel_sums(Q_near, G[rows], n_threads, w_M[rows]))
     return KdeLikelihood(log_l_N=np.log(best + eps), n_samples=M)

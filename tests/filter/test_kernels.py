@@ -91,3 +91,15 @@ def test_kde_features_match_numpy(query):
     F = np.empty((100, 14), dtype=np.float32)
     kernels.kde_features(R, t, centre, 0.15, math.radians(8.0), query, F, 0)
     np.testing.assert_allclose(F, _features(R, t, centre, 0.15, math.radians(8.0), query), rtol=1e-6)
+
+
+def test_rows_within_reach_match_numpy():
+    rng = np.random.default_rng(7)
+    Q = rng.normal(0.0, 10.0, (500, 14)).astype(np.float32)
+    lo, hi = np.array([-2.0, 1.0, -1.0], np.float32), np.array([3.0, 4.0, 0.5], np.float32)
+    d = np.maximum(lo - Q[:, :3], 0.0) + np.maximum(Q[:, :3] - hi, 0.0)
+    expected = np.flatnonzero((d.astype(float) ** 2).sum(axis=1) < 32.0)
+    assert 0 < len(expected) < 500  # some rows in reach, some not: the test can tell
+    idx, rows = kernels.rows_within_reach(Q, lo, hi, 32.0)
+    np.testing.assert_array_equal(idx, expected)
+    np.testing.assert_array_equal(rows, Q[expected])

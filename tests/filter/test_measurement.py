@@ -130,3 +130,17 @@ def test_mode_balancing_leaves_a_single_mode_alone_and_discounts_stray_samples()
     sR, st, _, modes = _two_mode_samples(0.99)  # 4 stray samples at B: 1 % of the samples, under the 5 %
     flat = np.exp(_kde(modes[:, :3, :3], modes[:, :3, 3], sR, st, mode_weight_power=0.0).log_l_N)
     assert flat[1] < 0.3 * flat[0]
+
+
+def test_pruned_mode_balanced_pass_equals_the_dense_one(monkeypatch):
+    """Pass 2 skips particle-mode pairs beyond reach (measurement._PRUNE_LOG_K); with pruning switched off
+    (an infinite reach) every pair is summed, and the likelihoods agree far below the floor."""
+    import filter.measurement as fm
+
+    sR, st, label, modes = _two_mode_samples(0.6, n=300, seed=3)
+    rng = np.random.default_rng(4)
+    R, t = draw_from_samples(sR, st, 400, rng, 0.3, 10.0)
+    pruned = _kde(R, t, sR, st, mode_weight_power=0.25).log_l_N
+    monkeypatch.setattr(fm, "_PRUNE_LOG_K", np.inf)
+    dense = _kde(R, t, sR, st, mode_weight_power=0.25).log_l_N
+    np.testing.assert_allclose(pruned, dense, atol=1e-5)
