@@ -13,7 +13,8 @@ One ``step`` runs, in this order:
    injected particles are proposal samples of THIS frame (the next predict moves them on with the odometry
    like every other particle), perturbed by ``seed_spread_scale`` kernel bandwidths, and replace random
    slots of the resampled set; then all weights are 1/N. With the ambiguity gate on
-   (``injection_min_top_share``), a frame whose proposal samples split between modes injects nothing.
+   (``injection_min_top_share``, on by default), a frame whose proposal samples split between modes injects
+   nothing.
 
 Tempering (``likelihood_power`` beta = 0.3 by default). The samples of consecutive frames come from one
 network looking at nearly the same image: they are far from independent measurements, and multiplying
@@ -132,16 +133,18 @@ class FilterConfig:
     # outweigh the belief they joined: a few frames of a model that has lost the true mode no longer hand the
     # belief to its wrong modes, at the cost of about log(1/w) / (beta log(1/eps)) frames of recovery.
     injection_weight: float = 1.0
-    # Ambiguity gate (off by default: 0 injects from every frame, the book's rule). Inject only from frames whose
+    # Ambiguity gate (0 turns it off: inject from every frame, the book's rule). Inject only from frames whose
     # proposal samples are unambiguous: their largest mode (the clustering of the mode-balanced KDE, on up to
     # kde_max_samples of them) holds at least this share. A view that fits several copies of the room proposes
     # the copies the network happens to find, and particles injected there can start the filter on a wrong
     # copy; with the gate a kidnapped robot waits for a view that names its place. The price: a robot carried
-    # into a region with no unique view keeps its old belief until it sees one (see the patience below).
+    # into a region with no unique view keeps its old belief until it sees one (``StepResult.
+    # injection_held_back`` says so on every such frame; see also the patience below).
     # On the 40 tuning sequences (v4 model, three filter seeds) 0.8 gave ATE 0.096-0.101 m against 0.128-0.133
     # m without the gate, recovery unchanged (median 4 frames); 0.7 / 0.9 gave 0.102 / 0.096 m; 0.5 let one run
-    # follow a wrong copy (0.41 m). ``docs/results/filter_ambiguity_gate.yaml`` turns it on.
-    injection_min_top_share: float = 0.0
+    # follow a wrong copy (0.41 m). On by default since the seventh session (README, Kidnapped robot);
+    # ``docs/results/filter_no_gate.yaml`` turns it off. The uniform proposal is never gated (pipeline).
+    injection_min_top_share: float = 0.8
     # With the gate on: after this many consecutive frames that wanted to inject and were held back, inject
     # anyway (particles at every copy the ambiguous frame proposes), so a robot in a region with no unique view
     # re-localises onto its copies instead of staying lost. None: wait for an unambiguous frame however long.

@@ -55,6 +55,13 @@ def _run(injection: str, **config):
 
 @pytest.fixture(scope="module")
 def augmented():
+    """Augmented MCL by the book: injection from every frame (the ambiguity gate off)."""
+    return _run("augmented", injection_min_top_share=0.0)
+
+
+@pytest.fixture(scope="module")
+def default():
+    """The default filter: the ambiguity gate on (0.8), no patience."""
     return _run("augmented")
 
 
@@ -81,7 +88,7 @@ def test_keeps_every_consistent_mode_while_ambiguous_then_converges(augmented):
 
 @pytest.mark.parametrize("run, delay", [("augmented", 0), ("gated", 10)])
 def test_relocalises_after_the_kidnapping_into_an_ambiguous_place(run, delay, request):
-    """The book's rule (the default) injects at every copy the ambiguous view proposes within a few frames; the
+    """The book's rule injects at every copy the ambiguous view proposes within a few frames; the
     ambiguity gate holds injection back for its patience (10 frames) first, as no view in this stretch names
     its place, then does the same."""
     out = request.getfixturevalue(run)
@@ -95,3 +102,18 @@ def test_relocalises_after_the_kidnapping_into_an_ambiguous_place(run, delay, re
 def test_without_injection_the_kidnapped_filter_stays_lost():
     for o in _run("none")[KIDNAP_AT:]:
         assert o["gt_weight"] == 0.0
+
+
+def test_the_default_gate_waits_for_a_view_that_names_the_place_then_relocalises(default):
+    """After the kidnapping no view names its place until frame 141 (every frame fits 4-7 copies): the default
+    filter holds injection back on every one of those frames instead of seeding the copies, then relocalises
+    from the first unique view."""
+    first_unique = next(i for i in range(KIDNAP_AT, N_FRAMES) if default[i]["n_modes"] == 1)
+    assert first_unique - KIDNAP_AT >= 20  # the stretch is long enough to tell waiting from recovering
+    for o in default[KIDNAP_AT + 1:first_unique]:
+        assert o["result"].injection_held_back and o["result"].n_injected == 0 and o["gt_weight"] == 0.0
+    assert default[first_unique]["result"].n_injected > 0
+    for o in default[first_unique + 4:]:
+        assert o["gt_weight"] >= 0.5
+    for o in default[-4:]:
+        assert o["result"].converged and pose_error(o["result"].estimate.T_world_cam, o["frame"].T_world_cam)[0] < 0.05

@@ -112,7 +112,8 @@ def test_no_injection_does_not_recover():
 
 
 def test_constant_injection_recovers_too():
-    frames = run_scenario(injection="constant", constant_injection=0.05, n_frames=75)
+    # The gate off: the scenario starts ambiguous, and the gate would hold the constant injection back there.
+    frames = run_scenario(injection="constant", constant_injection=0.05, n_frames=75, injection_min_top_share=0.0)
     assert all(f.result.n_injected == 100 for f in frames[1:])
     recovered = first_recovery(frames, KIDNAP_AT)
     assert recovered is not None and recovered <= KIDNAP_AT + 8

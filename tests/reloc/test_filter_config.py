@@ -35,7 +35,8 @@ def test_a_missing_file_is_a_clear_error(tmp_path):
         load_filter_yaml(tmp_path / "nope.yaml")
 
 
-@pytest.mark.parametrize("name", ["filter_previous_defaults.yaml", "filter_ambiguity_gate.yaml"])
+@pytest.mark.parametrize("name", ["filter_previous_defaults.yaml", "filter_ambiguity_gate.yaml",
+                                  "filter_no_gate.yaml"])
 def test_the_filter_configs_the_readme_names_load(name):
     """The README's kidnap commands pass these with --filter-config: they must stay valid FilterConfigs."""
     from pathlib import Path
@@ -46,3 +47,5 @@ def test_the_filter_configs_the_readme_names_load(name):
     assert cfg.n_particles == 2000
     if name == "filter_ambiguity_gate.yaml":
         assert cfg.injection_min_top_share == 0.8 and cfg.injection_gate_patience is None
+    else:  # the configurations of the results without the gate
+        assert cfg.injection_min_top_share == 0.0
