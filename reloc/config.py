@@ -50,6 +50,10 @@ class ModelConfig:
     hidden_dim: int = 128  # width of the decoder and encoder MLPs
     decoder_depth: int = 5  # Linear+ReLU layers after the sum, before the 9-D output layer
     encoder_depth: int = 5  # Linear+ReLU layers of q(z|y) before the (mu, log sigma^2) output layer
+    # What the encoder sees. "pose": q(z | y), the paper's. "pose+image": q(z | x, y), the recognition network
+    # of Sohn et al.'s CVAE (2015), with its own Linear+ReLU(embed_dim) of the image features concatenated to
+    # the pose (a variant of ours, not the paper's; see CVAEPosePosterior.encode).
+    encoder_input: str = "pose"
     image_size: int = 224  # square crop fed to the network
     resize_size: int = 256  # images are first resized so that their shortest edge has this length
 
@@ -58,6 +62,7 @@ class ModelConfig:
             (self.backbone in ("resnet10", "resnet18", "resnet34"), "backbone",
              "one of resnet10, resnet18, resnet34"),
             (self.pooling in ("avg", "flatten"), "pooling", '"avg" or "flatten"'),
+            (self.encoder_input in ("pose", "pose+image"), "encoder_input", '"pose" or "pose+image"'),
             (self.resize_size >= self.image_size, "resize_size", f">= image_size ({self.image_size})"),
         ]
         for name in ("base_width", "feature_dim", "latent_dim", "embed_dim", "hidden_dim", "decoder_depth",

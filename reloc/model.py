@@ -223,7 +223,11 @@ class CVAEPosePosterior(PosePosterior):
         self.image_embed = relu_linear(self.features.out_dim, e)
         self.latent_embed = relu_linear(cfg.latent_dim, e)
         self.decoder = mlp(e, h, cfg.decoder_depth, 9)
-        self.encoder = mlp(9, h, cfg.encoder_depth, 2 * cfg.latent_dim)
+        if cfg.encoder_input == "pose+image":
+            self.encoder_image_embed = relu_linear(self.features.out_dim, e)
+            self.encoder = mlp(9 + e, h, cfg.encoder_depth, 2 * cfg.latent_dim)
+        else:
+            self.encoder = mlp(9, h, cfg.encoder_depth, 2 * cfg.latent_dim)
 
     def decode(self, feats_BF: torch.Tensor, z_BMd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Features (B, F) and latents (B, M, d) -> R (B, M, 3, 3), normalised t (B, M, 3)."""
@@ -231,8 +235,26 @@ class CVAEPosePosterior(PosePosterior):
         out = self.decoder(hidden)
         return rotation_6d_to_matrix(out[..., 3:]), out[..., :3]
 
-    def encode(self, R_B33: torch.Tensor, t_n_B3: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mu, logvar = self.encoder(torch.cat([t_n_B3, matrix_to_rotation_6d(R_B33)], -1)).chunk(2, dim=-1)
+    def encode(self, R_B33: torch.Tensor, t_n_B3: torch.Tensor, feats_BF: torch.Tensor | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """q(z | y) (the paper), or q(z | x, y) with ``encoder_input`` "pose+image": poses (..., 3, 3), (..., 3)
+        and, for the latter, image features (B, F) broadcast over the poses' middle axes (or (..., F)).
+
+        Why the image variant: q(z | y) sees only the pose, so it gives every copy of a look-alike view its own
+        region of latent space, including the copies where THIS image could not be seen (a landmark would be in
+        view there). The decoder is never trained on those regions for this image, and prior draws that land
+        in them decode to poses off every true mode. q(z | x, y) can share the prior among the image's own
+        true modes only, which is the CVAE of Sohn et al. (2015) with a fixed N(0, I) prior.
+        """
+        y = torch.cat([t_n_B3, matrix_to_rotation_6d(R_B33)], -1)
+        if self.config.encoder_input == "pose+image":
+            if feats_BF is None:
+                raise InputError("this CVAE's encoder q(z | x, y) needs the image features")
+            f = self.encoder_image_embed(feats_BF.to(y.dtype))
+            while f.dim() < y.dim():
+                f = f.unsqueeze(1)
+            y = torch.cat([y, f.expand(*y.shape[:-1], f.shape[-1])], -1)
+        mu, logvar = self.encoder(y).chunk(2, dim=-1)
         return mu, logvar.clamp(-30.0, 20.0)  # keeps exp() finite; never active in normal training
 
     def sample_from_features(self, feats_BF, n, generator=None):
@@ -253,7 +275,7 @@ class CVAEPosePosterior(PosePosterior):
         """
         R, t_n = R_BN33, t_n_BN3
         for _ in range(steps):
-            mu, logvar = self.encode(R, t_n)
+            mu, logvar = self.encode(R, t_n, feats_BF)
             z = mu
             if temperature > 0:
                 eps = torch.randn(mu.shape, device=mu.device, dtype=mu.dtype, generator=generator)
@@ -273,7 +295,7 @@ class CVAEPosePosterior(PosePosterior):
         region of latent space, and the decoder says whether the image supports it.
         Cost: N encoder and N * S decoder rows (S = 1: ~6 ms for N = 2000 on 2 CPU threads).
         """
-        mu, logvar = self.encode(R_N33, t_n_N3)
+        mu, logvar = self.encode(R_N33, t_n_N3, feats_1F.expand(len(R_N33), -1))
         N, d = mu.shape
         eps = torch.randn(N, samples, d, device=mu.device, dtype=mu.dtype, generator=generator)
         z = mu.unsqueeze(1) + (0.5 * logvar).exp().unsqueeze(1) * eps
@@ -285,10 +307,10 @@ class CVAEPosePosterior(PosePosterior):
 
     def forward(self, images, R_B33, t_B3, *, step, cfg, generator=None):
         t_n = self.normalize_t(t_B3)
-        mu, logvar = self.encode(R_B33, t_n)
+        feats = self.features(images)
+        mu, logvar = self.encode(R_B33, t_n, feats)
         eps = torch.randn(mu.shape[0], cfg.latent_samples, mu.shape[1], device=mu.device, generator=generator)
         z = mu.unsqueeze(1) + (0.5 * logvar).exp().unsqueeze(1) * eps  # reparameterised z ~ q(z | y)
-        feats = self.features(images)
         R_hat, t_hat = self.decode(feats, z)
         _, rot_BM, trans_BM = pose_distance(R_hat, t_hat, R_B33, t_n, cfg)
         rot, trans = rot_BM.mean(), trans_BM.mean()  # Frobenius and Euclidean, mean over B and M

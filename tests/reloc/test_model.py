@@ -310,3 +310,38 @@ def test_pose_log_likelihood_needs_a_cvae_and_valid_settings():
     mdn = build_model("mdn", TINY, NORM)
     with pytest.raises(InputError, match="own likelihood needs a cvae checkpoint; this one is 'mdn'"):
         pose_log_likelihood(mdn, feats, R, t)
+
+
+def test_image_conditioned_encoder_sees_the_image_everywhere_it_encodes():
+    """encoder_input "pose+image": q(z | x, y) in the loss, the refinement and the likelihood; the same pose
+    encodes differently for two images, and a pose-only call is a clear error."""
+    from reloc.sampling import image_features, pose_log_likelihood, prepare_images
+
+    model = tiny_model(encoder_input="pose+image")
+    images = torch.rand(3, 3, 16, 16)
+    loss, _ = model.train()(images, random_rotations(3), torch.randn(3, 3), step=10,
+                            cfg=TrainConfig(latent_samples=4), generator=torch.Generator().manual_seed(0))
+    loss.backward()
+    assert model.encoder_image_embed[0].weight.grad.abs().sum() > 0  # the image reaches the encoder
+    model.eval()
+    with torch.no_grad():
+        feats = model.features(images[:2])
+        R = random_rotations(1).expand(2, 3, 3)
+        mu, _ = model.encode(R, torch.zeros(2, 3), feats)
+        assert not torch.allclose(mu[0], mu[1])
+        mu_BN, _ = model.encode(R[:, None].expand(2, 5, 3, 3), torch.zeros(2, 5, 3), feats)  # broadcast
+        torch.testing.assert_close(mu_BN[:, 0], mu)
+    with pytest.raises(InputError, match="needs the image features"):
+        model.encode(R, torch.zeros(2, 3))
+    img = np.random.default_rng(3).integers(0, 255, (2, 16, 16, 3), dtype=np.uint8)
+    R1, t1 = sample(model, img, 20, generator=torch.Generator().manual_seed(5), refine_steps=1)
+    assert np.isfinite(t1).all() and R1.shape == (2, 20, 3, 3)
+    f1 = image_features(model, prepare_images(img[0], model.config, torch.device("cpu")))
+    ll = pose_log_likelihood(model, f1, R1[0], t1[0], samples=2, temperature=0.5,
+                             generator=torch.Generator().manual_seed(1))
+    assert ll.shape == (20,) and np.isfinite(ll).all()
+
+
+def test_unknown_encoder_input_is_named():
+    with pytest.raises(InputError, match=r"encoder_input"):
+        tiny_model(encoder_input="image")
