@@ -281,3 +281,17 @@ def rows_within_reach(Q_N14, box_lo_3, box_hi_3, max_d2):  # pragma: no cover - 
     for r in range(n):
         out[r] = Q_N14[idx[r]]
     return idx[:n], out
+
+
+@njit(cache=True)
+def tangent_noise(rng, n, sigma_trans, sigma_rot):  # pragma: no cover - compiled
+    """(6, n) standard normals from the numpy Generator ``rng``, drawn in numpy's order (row by row: the same
+    numbers as ``rng.standard_normal((6, n))``, and ``rng`` advances the same way), rows 0-2 scaled by
+    sigma_trans and rows 3-5 by sigma_rot. numba runs numpy's own ziggurat on the generator's bit stream,
+    without the per-call cost: 12 000 normals took 110 us here against 180 us in numpy."""
+    out = np.empty((6, n))
+    for a in range(6):
+        s = sigma_trans if a < 3 else sigma_rot
+        for i in range(n):
+            out[a, i] = rng.standard_normal() * s
+    return out

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import predict_poses
+from .kernels import predict_poses, tangent_noise
 from .se3 import rotation_angle, se3_exp_rows
 
 
@@ -52,10 +52,7 @@ def _tangent_noise(N: int, T_prev_cur: np.ndarray | None, noise: MotionNoise,
                    rng: np.random.Generator) -> np.ndarray:
     """(6, N) perturbations [rho, phi], one particle per column, scaled by the increment's sigmas."""
     sigma_trans, sigma_rot = noise.sigmas(T_prev_cur)
-    xi = rng.standard_normal((6, N))
-    xi[:3] *= sigma_trans
-    xi[3:] *= sigma_rot
-    return xi
+    return tangent_noise(rng, N, sigma_trans, sigma_rot)  # compiled; rng.standard_normal((6, N)), scaled
 
 
 def predict(R_N33: np.ndarray, t_N3: np.ndarray, T_prev_cur: np.ndarray | None, noise: MotionNoise,

@@ -103,3 +103,14 @@ def test_rows_within_reach_match_numpy():
     idx, rows = kernels.rows_within_reach(Q, lo, hi, 32.0)
     np.testing.assert_array_equal(idx, expected)
     np.testing.assert_array_equal(rows, Q[expected])
+
+
+@pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.SFC64])
+def test_tangent_noise_draws_numpys_normals_in_numpys_order(bit_generator):
+    a, b = np.random.Generator(bit_generator(3)), np.random.Generator(bit_generator(3))
+    xi = kernels.tangent_noise(a, 50, 0.1, 0.02)
+    want = b.standard_normal((6, 50))
+    want[:3] *= 0.1
+    want[3:] *= 0.02
+    np.testing.assert_array_equal(xi, want)
+    assert a.random() == b.random()  # both generators advanced alike
