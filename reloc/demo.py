@@ -12,6 +12,8 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+from filter import FilterConfig
+
 from .config import ModelConfig, TrainConfig, preset
 from .pipeline import LocalizeConfig
 
@@ -26,7 +28,12 @@ class DemoConfig:
     kidnap_at: int = 150
     eval_views: int = 100  # held-out single-image evaluation
     seed: int = 0
-    localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+    # The demo's 5-minute model is weak (mode precision ~0.06): its samples almost never put 80 % in one mode,
+    # so the default ambiguity gate would hold re-injection back for good after the kidnapping (measured: no
+    # recovery, median error 0.82 m). The demo lets the gate give way after 10 frames held back (recovery
+    # after 87 frames, ATE 0.170 m; gate off: 80 frames, 0.205 m; README, The demo).
+    localize: LocalizeConfig = field(default_factory=lambda: LocalizeConfig(
+        filter=FilterConfig(injection_gate_patience=10)))
 
     def data_spec(self) -> str:
         return f"synthetic:{self.scene}?layout_seed={self.layout_seed}"
