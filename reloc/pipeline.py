@@ -286,11 +286,24 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         "single_frame_median_translation_after_convergence_m": (
             float(np.median(s_t_N[after])) if after.any() else None),
         "seconds_per_frame": elapsed / n,
+        # Frames on which the ambiguity gate held re-injection back, and the longest run of them: a long run
+        # means the filter wanted to relocalise and no view was unambiguous enough (FilterConfig).
+        "injection_held_back_frames": int(sum(r["injection_held_back"] for r in per_frame)),
+        "longest_held_back_run": longest_run([r["injection_held_back"] for r in per_frame]),
         "per_frame": per_frame,
     })
     for row, st, sr in zip(per_frame, s_t_N, s_r_N, strict=True):
         row["single_frame_t_err_m"], row["single_frame_r_err_deg"] = float(st), float(sr)
     return LocalizeResult(metrics, stamps, T_est, T_gt, snapshots, events, elapsed / n)
+
+
+def longest_run(flags) -> int:
+    """Length of the longest run of consecutive true values."""
+    best = cur = 0
+    for f in flags:
+        cur = cur + 1 if f else 0
+        best = max(best, cur)
+    return best
 
 
 def write_json(path: str | Path, data: dict) -> None:

@@ -87,6 +87,8 @@ def print_summary(m: dict) -> None:
         ("median error single image (m / deg)",
          f"{_fmt(m['single_frame_median_translation_m'])} / {_fmt(m['single_frame_median_rotation_deg'], '.2f')}"),
         ("localized fraction", _fmt(m["localized_fraction"])),
+        ("re-injection held back (frames, longest run)",
+         f"{m['injection_held_back_frames']}, {m['longest_held_back_run']}"),
         ("ms per frame", _fmt(1e3 * m["seconds_per_frame"], ".1f")),
     ]
     width = max(len(k) for k, _ in rows)

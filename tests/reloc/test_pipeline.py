@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from reloc.cli import main
-from reloc.pipeline import LocalizeConfig, OracleSamples, localize
+from reloc.pipeline import LocalizeConfig, OracleSamples, localize, longest_run
 from sequences.synthetic import make_scene
 from sequences.tum import read_tum
 
@@ -24,6 +24,15 @@ def test_oracle_localize_recovers_with_injection_only(kidnap_sequence):
     assert aug["ate_rmse_m"] < 0.1
     assert none["recovery_frames"] == [None]
     assert len(aug["per_frame"]) == 120 and aug["kidnap_frames"] == [60]
+    # The gate's summary counts what the per-frame flags say.
+    flags = [r["injection_held_back"] for r in aug["per_frame"]]
+    assert aug["injection_held_back_frames"] == sum(flags)
+    assert aug["longest_held_back_run"] == longest_run(flags)
+
+
+def test_longest_run():
+    assert longest_run([]) == 0 and longest_run([False, False]) == 0
+    assert longest_run([True, False, True, True, True, False, True, True]) == 3
 
 
 def test_localize_cli_writes_all_outputs(tmp_path):
