@@ -16,14 +16,13 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
-import json
 import time
 
 import torch
 
 from filter import FilterConfig
 from reloc.experiments import KidnapConfig, kidnap_experiment
-from reloc.pipeline import LocalizeConfig
+from reloc.pipeline import LocalizeConfig, write_json
 from reloc.sources import open_sample_source, scene_overrides_of
 from sequences.synthetic import make_scene
 
@@ -64,8 +63,7 @@ def main() -> None:
         print(f"{name:16s} converging {s['converging_rate']:.0%} recovered {s['recovery_rate']:.0%} "
               f"median recovery {s['median_recovery_frames']} ATE {s['ate_rmse_m']:.3f} "
               f"single {s['single_frame_median_translation_m']:.3f} ({time.time() - t0:.0f} s)", flush=True)
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_json(args.json, out)  # atomic: a stopped run leaves the previous file whole
 
 
 if __name__ == "__main__":

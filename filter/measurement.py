@@ -289,10 +289,8 @@ def _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, eps, n_threads, alpha,
     w_M = gain[label].astype(np.float32)
     bounds = np.searchsorted(col, np.arange(int(col[-1]) + 2))
     best = np.zeros(N)
-    for c in range(len(bounds) - 1):
+    for c in range(len(bounds) - 1):  # every column holds samples: the major modes, and minor ones if any
         rows = slice(bounds[c], bounds[c + 1])
-        if bounds[c + 1] == bounds[c]:
-            continue
         box = G[rows, :3]
         idx, Q_near = rows_within_reach(Q, box.min(axis=0), box.max(axis=0), 2.0 * _PRUNE_LOG_K)
         if len(idx) == N:

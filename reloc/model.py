@@ -295,7 +295,7 @@ class CVAEPosePosterior(PosePosterior):
         region of latent space, and the decoder says whether the image supports it.
         Cost: N encoder and N * S decoder rows (S = 1: ~6 ms for N = 2000 on 2 CPU threads).
         """
-        mu, logvar = self.encode(R_N33, t_n_N3, feats_1F.expand(len(R_N33), -1))
+        mu, logvar = self.encode(R_N33, t_n_N3, feats_1F)  # encode broadcasts the one image over the poses
         N, d = mu.shape
         eps = torch.randn(N, samples, d, device=mu.device, dtype=mu.dtype, generator=generator)
         z = mu.unsqueeze(1) + (0.5 * logvar).exp().unsqueeze(1) * eps
