@@ -33,6 +33,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--importance-factor", type=int, default=1, help="critic resampling (reloc.sampling)")
     ap.add_argument("--refine-steps", type=int, default=0, help="latent refinement (reloc.sampling)")
     ap.add_argument("--refine-temperature", type=float, default=DEFAULT_REFINE_TEMPERATURE)
     args = ap.parse_args()
@@ -46,7 +47,8 @@ def main() -> int:
     for i in range(0, len(frames), 16):
         batch = frames[i:i + 16]
         R, t = sample(model, [f.image for f in batch], args.samples, generator=generator,
-                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature)
+                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
+                      importance_factor=args.importance_factor)
         for f, Rb, tb in zip(batch, R, t, strict=True):
             R_gt, t_gt = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
             hit = metrics.query_hits(Rb, tb, R_gt, t_gt, GAMMA)["0.3m_20deg"]

@@ -25,21 +25,16 @@ from torch import nn
 from .model import (
     CVAEPosePosterior,
     PosePosterior,
+    decoder_outputs,
     mlp,
     pose_distance,
     register_method,
     relu_linear,
     rotation_6d_to_matrix,
+    skew,
 )
 
 LOG_SIGMA_RANGE = (-7.0, 0.0)  # clamp on predicted log standard deviations (normalised units / radians)
-
-
-def skew(w: torch.Tensor) -> torch.Tensor:
-    """(..., 3) -> the cross-product matrices (..., 3, 3)."""
-    zero = torch.zeros_like(w[..., 0])
-    x, y, z = w.unbind(-1)
-    return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*w.shape[:-1], 3, 3)
 
 
 # --- absolute pose regression ------------------------------------------------------------------------------
@@ -219,7 +214,7 @@ class WTAPosePosterior(PosePosterior):
         e, h = cfg.embed_dim, cfg.hidden_dim
         self.image_embed = relu_linear(self.features.out_dim, e)
         self.latent_embed = relu_linear(cfg.latent_dim, e)
-        self.decoder = mlp(e, h, cfg.decoder_depth, 9)
+        self.decoder = mlp(e, h, cfg.decoder_depth, decoder_outputs(cfg))
 
     decode = CVAEPosePosterior.decode  # the same decoder f(z, x) over the same three modules
 

@@ -29,6 +29,7 @@ import yaml
 from .errors import InputError
 
 PRESETS = ("paper", "cpu")
+TRANSLATION_HEADS = ("world", "world+camera")  # ModelConfig.translation_head
 PRECISIONS = ("fp32", "bf16", "auto")  # inference precision of the backbone, see reloc.sampling
 # T of the CVAE's own pose likelihood exp(-d_pose / T) (reloc.sampling.pose_log_likelihood; --measurement cvae)
 DEFAULT_LIKELIHOOD_TEMPERATURE = 0.3  # chosen on the tuning sequences (seeds 0-39) among 0.1-1
@@ -54,6 +55,17 @@ class ModelConfig:
     # of Sohn et al.'s CVAE (2015), with its own Linear+ReLU(embed_dim) of the image features concatenated to
     # the pose (a variant of ours, not the paper's; see CVAEPosePosterior.encode).
     encoder_input: str = "pose"
+    # Where the decoder's translation lives. "world": a 3-vector, the camera centre in the (normalised) world
+    # frame (the paper). "world+camera" (not in the paper): two 3-vectors a, b and t = a + R_hat b, a world
+    # part plus a camera-frame part turned by the decoded rotation (see CVAEPosePosterior.decode).
+    translation_head: str = "world"
+    # Importance critic (not in the paper; 0 = none): a classifier s(x, y) with this many Linear+ReLU(hidden_dim)
+    # layers over the pose and its own Linear+ReLU(embed_dim) of the (detached) image features, trained beside
+    # the CVAE to tell the true pose from the CVAE's own prior samples (TrainConfig.critic_weight). Its logit
+    # estimates log p(y | x) / q(y | x) up to a constant per image, so prior samples resampled in proportion to
+    # exp(s) (reloc.sampling, ``importance_factor``) follow the true posterior more closely (see
+    # CVAEPosePosterior.critic_logits).
+    critic_depth: int = 0
     image_size: int = 224  # square crop fed to the network
     resize_size: int = 256  # images are first resized so that their shortest edge has this length
 
@@ -63,11 +75,13 @@ class ModelConfig:
              "one of resnet10, resnet18, resnet34"),
             (self.pooling in ("avg", "flatten"), "pooling", '"avg" or "flatten"'),
             (self.encoder_input in ("pose", "pose+image"), "encoder_input", '"pose" or "pose+image"'),
+            (self.translation_head in TRANSLATION_HEADS, "translation_head", '"world" or "world+camera"'),
             (self.resize_size >= self.image_size, "resize_size", f">= image_size ({self.image_size})"),
         ]
         for name in ("base_width", "feature_dim", "latent_dim", "embed_dim", "hidden_dim", "decoder_depth",
                      "encoder_depth", "image_size"):
             checks.append((getattr(self, name) >= 1, name, "a positive integer"))
+        checks.append((self.critic_depth >= 0, "critic_depth", "a whole number >= 0 (0: no critic)"))
         for ok, name, expected in checks:
             if not ok:
                 raise InputError(f"{where} [{name}]: expected {expected}, got {getattr(self, name)!r}")
@@ -128,6 +142,16 @@ class TrainConfig:
     # the views with no landmark in sight (the multimodal ones), on top of those a uniform draw gives anyway.
     ambiguous_fraction: float = 0.0
     fragment_fraction: float = 0.0  # ... and this fraction among views that show only a fragment of a landmark
+    # Importance critic (ModelConfig.critic_depth > 0; not in the paper): weight of its InfoNCE loss, where each
+    # training image's true pose competes with ``critic_negatives`` poses decoded from prior latents. The
+    # critic sees detached features and has its own parameters and random generator, so the CVAE trains
+    # exactly as it would without it.
+    critic_weight: float = 1.0
+    critic_negatives: int = 64
+    # Gaussian jitter of every candidate pose in the critic's loss (CVAEPosePosterior.critic_loss): translation
+    # per axis in normalised units (0.0125 = 3 cm at the ceiling's scale of 2.4 m), rotation per axis in degrees.
+    critic_jitter_t: float = 0.0125
+    critic_jitter_deg: float = 3.0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # Precision of the ResNet during training: "fp32" (the paper), "bf16" (autocast; the MLPs and the loss
     # stay fp32), or "auto" (bf16 where the hardware does it natively, see reloc.device.bf16_is_fast).
@@ -189,6 +213,13 @@ class TrainConfig:
         if self.ambiguous_fraction + self.fragment_fraction >= 1:
             raise InputError(f"{where} [ambiguous_fraction + fragment_fraction]: expected a sum below 1, got "
                              f"{self.ambiguous_fraction + self.fragment_fraction!r}")
+        if not self.critic_weight >= 0:
+            raise InputError(f"{where} [critic_weight]: expected >= 0, got {self.critic_weight!r}")
+        for name in ("critic_jitter_t", "critic_jitter_deg"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"{where} [{name}]: expected >= 0, got {getattr(self, name)!r}")
+        if self.critic_negatives < 1:
+            raise InputError(f"{where} [critic_negatives]: expected a positive integer, got {self.critic_negatives!r}")
         if not self.prior_wta_weight >= 0:
             raise InputError(f"{where} [prior_wta_weight]: expected >= 0, got {self.prior_wta_weight!r}")
         if self.prior_wta_samples < 1:

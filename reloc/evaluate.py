@@ -54,7 +54,7 @@ def _batches(frames: Iterable[Frame], size: int):
 def evaluate(model: PosePosterior, frames: Iterable[Frame], *, n: int = 1000, gamma: float = 0.1,
              batch_size: int = 16, precision: str = "fp32", seed: int = 0, progress: bool = False,
              total: int | None = None, refine_steps: int = 0,
-             refine_temperature: float = DEFAULT_REFINE_TEMPERATURE) -> EvalResult:
+             refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int = 1) -> EvalResult:
     """Draw ``n`` samples per frame and score them against the frame's ground truth (and true modes)."""
     if not 0 < gamma <= 1:
         raise InputError(f"gamma must be a fraction in (0, 1], got {gamma}")
@@ -66,7 +66,7 @@ def evaluate(model: PosePosterior, frames: Iterable[Frame], *, n: int = 1000, ga
     for batch in _batches(frames, batch_size):
         x = prepare_images([f.image for f in batch], model.config, device)
         R, t = sample_tensors(model, x, n, precision=precision, generator=generator, refine_steps=refine_steps,
-                              refine_temperature=refine_temperature)
+                              refine_temperature=refine_temperature, importance_factor=importance_factor)
         R, t = R.cpu().double().numpy(), t.cpu().double().numpy()
         for frame, R_N33, t_N3 in zip(batch, R, t, strict=True):
             R_gt, t_gt = frame.T_world_cam[:3, :3], frame.T_world_cam[:3, 3]

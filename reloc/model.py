@@ -174,6 +174,20 @@ def mlp(in_dim: int, hidden: int, depth: int, out_dim: int) -> nn.Sequential:
     return nn.Sequential(*layers, nn.Linear(hidden if depth else in_dim, out_dim))
 
 
+def decoder_outputs(cfg: ModelConfig) -> int:
+    """Width of a decoder's output layer: translation (3, or 6 for "world+camera") and 6-D rotation."""
+    return 12 if cfg.translation_head == "world+camera" else 9
+
+
+def pose_from_output(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A decoder's output (..., 9 or 12) -> R (..., 3, 3), normalised t (..., 3) (see CVAEPosePosterior.decode)."""
+    R = rotation_6d_to_matrix(out[..., 3:9])
+    t = out[..., :3]
+    if out.shape[-1] == 12:
+        t = t + (R @ out[..., 9:12].unsqueeze(-1)).squeeze(-1)
+    return R, t
+
+
 def pose_distance(R_hat: torch.Tensor, t_hat: torch.Tensor, R: torch.Tensor, t_n: torch.Tensor, cfg
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """d_pose of hypotheses (B, K, 3, 3), (B, K, 3) against ground truth (B, 3, 3), normalised (B, 3).
@@ -183,6 +197,28 @@ def pose_distance(R_hat: torch.Tensor, t_hat: torch.Tensor, R: torch.Tensor, t_n
     rot = torch.linalg.matrix_norm(R_hat - R.unsqueeze(1))  # Frobenius
     trans = torch.linalg.vector_norm(t_hat - t_n.unsqueeze(1), dim=-1)
     return cfg.lambda_r * rot + cfg.lambda_t * trans, rot, trans
+
+
+def skew(w: torch.Tensor) -> torch.Tensor:
+    """(..., 3) -> the cross-product matrices (..., 3, 3)."""
+    zero = torch.zeros_like(w[..., 0])
+    x, y, z = w.unbind(-1)
+    return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*w.shape[:-1], 3, 3)
+
+
+CRITIC_FREQUENCIES = 6  # positional encoding of the critic's pose input: sin, cos of 2^k pi y, k = 0..5
+
+
+def positional_encoding(y: torch.Tensor, frequencies: int) -> torch.Tensor:
+    """y (..., D) -> (..., D (1 + 2 L)): y, then sin and cos of 2^k pi y for k < L (NeRF's encoding).
+
+    Why the critic needs it: whether a pose fits an image of a repetitive scene is a periodic function of the
+    position (one lattice period is 0.5 normalised units on the ceiling), which a ReLU MLP on the raw coordinates
+    builds only from many pieces; the same bank of frequencies serves any scene (positions lie in [-1, 1]).
+    """
+    scales = torch.pi * 2.0 ** torch.arange(frequencies, device=y.device, dtype=y.dtype)
+    angles = (y.unsqueeze(-1) * scales).flatten(-2)
+    return torch.cat([y, torch.sin(angles), torch.cos(angles)], -1)
 
 
 # --- the CVAE ----------------------------------------------------------------------------------------------
@@ -222,18 +258,31 @@ class CVAEPosePosterior(PosePosterior):
         e, h = cfg.embed_dim, cfg.hidden_dim
         self.image_embed = relu_linear(self.features.out_dim, e)
         self.latent_embed = relu_linear(cfg.latent_dim, e)
-        self.decoder = mlp(e, h, cfg.decoder_depth, 9)
+        self.decoder = mlp(e, h, cfg.decoder_depth, decoder_outputs(cfg))
         if cfg.encoder_input == "pose+image":
             self.encoder_image_embed = relu_linear(self.features.out_dim, e)
             self.encoder = mlp(9 + e, h, cfg.encoder_depth, 2 * cfg.latent_dim)
         else:
             self.encoder = mlp(9, h, cfg.encoder_depth, 2 * cfg.latent_dim)
+        self.critic_image_embed = self.critic = None
+        if cfg.critic_depth > 0:  # built last, so the layers above draw the same initial weights with or without it
+            self.critic_image_embed = relu_linear(self.features.out_dim, e)
+            self.critic = mlp(9 * (1 + 2 * CRITIC_FREQUENCIES) + e, h, cfg.critic_depth, 1)
 
     def decode(self, feats_BF: torch.Tensor, z_BMd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Features (B, F) and latents (B, M, d) -> R (B, M, 3, 3), normalised t (B, M, 3)."""
+        """Features (B, F) and latents (B, M, d) -> R (B, M, 3, 3), normalised t (B, M, 3).
+
+        The output layer gives the translation, then the 6-D rotation; with ``translation_head``
+        "world+camera" three more numbers b follow and t = a + R b. Why that option: in a repetitive scene the
+        image fixes where the camera is relative to what it sees, in the camera's own frame (b), and the latent
+        picks which of the identical-looking places it is (a, and the rotation). A camera turned by a symmetry
+        of the scene (half a turn on the ceiling) has its offset b turned with it; the paper's world-frame
+        output has to learn that product of a z-dependent rotation and an image-dependent offset in its ReLU
+        layers, and on the ceiling's views without a landmark it had not after 10 500 steps (held-out
+        reconstruction from q(z | x, y) 0.37 m median error, against 0.06-0.09 m for views with a landmark).
+        """
         hidden = self.image_embed(feats_BF).unsqueeze(1) + self.latent_embed(z_BMd.to(feats_BF.dtype))
-        out = self.decoder(hidden)
-        return rotation_6d_to_matrix(out[..., 3:]), out[..., :3]
+        return pose_from_output(self.decoder(hidden))
 
     def encode(self, R_B33: torch.Tensor, t_n_B3: torch.Tensor, feats_BF: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -256,6 +305,24 @@ class CVAEPosePosterior(PosePosterior):
             y = torch.cat([y, f.expand(*y.shape[:-1], f.shape[-1])], -1)
         mu, logvar = self.encoder(y).chunk(2, dim=-1)
         return mu, logvar.clamp(-30.0, 20.0)  # keeps exp() finite; never active in normal training
+
+    def critic_logits(self, feats_BF: torch.Tensor, R_BK33: torch.Tensor, t_n_BK3: torch.Tensor) -> torch.Tensor:
+        """The importance critic's logits s(x, y) (B, K) for K poses of each of B images (features (B, F)).
+
+        Trained by InfoNCE (``forward``): among the true pose and K prior samples of the CVAE for the same image,
+        the softmax of s should pick the true one. The optimal critic is s(x, y) = log p(y | x) / q(y | x) + c(x)
+        (Oord et al. 2018, sec. 2.2; Ma & Collins 2018), with q the CVAE's distribution of prior samples, so
+        resampling prior samples in proportion to exp(s) is sampling-importance-resampling towards p(y | x)
+        without knowing q's density (which a CVAE does not give). What it corrects on the ceiling: a view with
+        no landmark in sight has as its modes only the symmetric copies whose own view holds no landmark either;
+        the decoder also sends prior draws to the other copies (where a landmark would be in view), and the
+        critic, which sees the pose, learns that those are never the true one for such an image.
+        """
+        if self.critic is None:
+            raise InputError("this checkpoint has no importance critic (model.critic_depth is 0)")
+        y = positional_encoding(torch.cat([t_n_BK3, matrix_to_rotation_6d(R_BK33)], -1).float(), CRITIC_FREQUENCIES)
+        f = self.critic_image_embed(feats_BF.float()).unsqueeze(1)
+        return self.critic(torch.cat([y, f.expand(-1, y.shape[1], -1)], -1)).squeeze(-1)
 
     def sample_from_features(self, feats_BF, n, generator=None):
         z = torch.randn(feats_BF.shape[0], n, self.config.latent_dim, device=feats_BF.device,
@@ -305,7 +372,7 @@ class CVAEPosePosterior(PosePosterior):
         log_ratio = -0.5 * z.square().sum(-1) + 0.5 * eps.square().sum(-1) + 0.5 * logvar.sum(-1, keepdim=True)
         return torch.logsumexp(log_ratio - dist / temperature, dim=1) - math.log(samples)
 
-    def forward(self, images, R_B33, t_B3, *, step, cfg, generator=None):
+    def forward(self, images, R_B33, t_B3, *, step, cfg, generator=None, critic_generator=None):
         t_n = self.normalize_t(t_B3)
         feats = self.features(images)
         mu, logvar = self.encode(R_B33, t_n, feats)
@@ -327,6 +394,36 @@ class CVAEPosePosterior(PosePosterior):
             wta = d.min(dim=1).values.mean()
             loss = loss + cfg.prior_wta_weight * wta
             terms["wta"] = wta.detach()
+        if self.critic is not None:
+            critic = self.critic_loss(feats.detach(), R_B33, t_n, cfg.critic_negatives, critic_generator,
+                                      cfg.critic_jitter_t, cfg.critic_jitter_deg)
+            loss = loss + cfg.critic_weight * critic
+            terms["critic"] = critic.detach()
         return loss, terms
+
+    def critic_loss(self, feats_BF: torch.Tensor, R_B33: torch.Tensor, t_n_B3: torch.Tensor, negatives: int,
+                    generator: torch.Generator | None = None, jitter_t: float = 0.0, jitter_deg: float = 0.0
+                    ) -> torch.Tensor:
+        """InfoNCE of the importance critic: the true pose (index 0) against ``negatives`` prior samples.
+
+        The negatives are decoded without gradients and the features come detached, so this loss trains the
+        critic's own layers only. ``generator`` draws the negatives' latents (its own stream in training) and
+        the jitter: every candidate, true or decoded, is moved by Gaussian noise of ``jitter_t`` (normalised
+        units, per axis) and ``jitter_deg`` (rotation vector, per axis), so the critic compares poses at that
+        resolution instead of telling an exact ground truth (zero tilt, exact height) from a decoded one.
+        """
+        with torch.no_grad():
+            z = torch.randn(feats_BF.shape[0], negatives, self.config.latent_dim, device=feats_BF.device,
+                            generator=generator)
+            R_neg, t_neg = self.decode(feats_BF, z)
+            R_all = torch.cat([R_B33.unsqueeze(1).to(R_neg.dtype), R_neg], 1)
+            t_all = torch.cat([t_n_B3.unsqueeze(1).to(t_neg.dtype), t_neg], 1)
+            if jitter_t > 0:
+                t_all = t_all + jitter_t * torch.randn(t_all.shape, device=t_all.device, generator=generator)
+            if jitter_deg > 0:
+                w = math.radians(jitter_deg) * torch.randn(t_all.shape, device=t_all.device, generator=generator)
+                R_all = R_all @ torch.linalg.matrix_exp(skew(w))
+        logits = self.critic_logits(feats_BF, R_all, t_all)
+        return -torch.log_softmax(logits, dim=1)[:, 0].mean()
 
 from . import baselines as _baselines  # noqa: E402,F401  (registers apr, mdn, wta; imports from this module)

@@ -38,6 +38,7 @@ class LocalizeConfig:
     n_samples: int = 1000  # M: posterior samples drawn per frame (measurement and proposal)
     refine_steps: int = 0  # rounds of the CVAE latent chain after the prior draws (reloc.sampling; 0 = paper)
     refine_temperature: float = DEFAULT_REFINE_TEMPERATURE
+    importance_factor: int = 1  # > 1: resample that many times the samples with the importance critic (reloc.sampling)
     # How the particles are weighted: "kde" (a kernel density estimate of the frame's samples, filter/) or
     # "cvae" (the CVAE's own likelihood of each particle's pose, importance sampling with q(z|y); the samples
     # still seed and re-inject particles). See reloc.sampling.pose_log_likelihood.
@@ -77,8 +78,9 @@ class SampleSource:
     """Pose samples of a frame's image from a posterior model, cached by frame index."""
 
     def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = True,
-                 refine_steps: int = 0, refine_temperature: float = DEFAULT_REFINE_TEMPERATURE):
-        from .sampling import check_refine  # torch-heavy; imported here so the filter path stays light
+                 refine_steps: int = 0, refine_temperature: float = DEFAULT_REFINE_TEMPERATURE,
+                 importance_factor: int = 1):
+        from .sampling import check_importance, check_refine  # torch-heavy; imported here: the filter path stays light
 
         self.model = model
         self.n = n
@@ -86,6 +88,8 @@ class SampleSource:
         self.refine_steps = refine_steps
         self.refine_temperature = refine_temperature
         check_refine(self.refine_steps, self.refine_temperature)
+        self.importance_factor = importance_factor
+        check_importance(importance_factor, model)
         device = next(model.parameters()).device
         self.generator = torch.Generator(device=device).manual_seed(seed)
         # The likelihood's own generator, so that measurement "cvae" leaves the samples unchanged.
@@ -104,7 +108,7 @@ class SampleSource:
         feats = image_features(self.model, x, precision=self.precision)
         R, t = sample_tensors(self.model, x, self.n, precision=self.precision, generator=self.generator,
                               refine_steps=self.refine_steps, refine_temperature=self.refine_temperature,
-                              features=feats)
+                              features=feats, importance_factor=self.importance_factor)
         entry = (R[0].cpu().double().numpy(), t[0].cpu().double().numpy(), feats)
         if self._cache is not None:
             self._cache[index] = entry

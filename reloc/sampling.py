@@ -99,25 +99,64 @@ def check_refine(steps: int, temperature: float) -> None:
         raise InputError(f"--refine-temperature must be >= 0, got {temperature}")
 
 
+def check_importance(factor: int, model: PosePosterior | None = None) -> None:
+    if int(factor) != factor or factor < 1:
+        raise InputError(f"--importance-factor must be a whole number >= 1 (1: off), got {factor}")
+    if factor > 1 and model is not None and getattr(model, "critic", None) is None:
+        raise InputError("--importance-factor needs a checkpoint trained with an importance critic "
+                         "(model.critic_depth > 0)")
+
+
+def systematic_indices(weights_BK: torch.Tensor, n: int, generator: torch.Generator | None = None
+                       ) -> torch.Tensor:
+    """n indices per row drawn by systematic resampling from the rows' (unnormalised) weights, (B, n)."""
+    cdf = torch.cumsum(weights_BK, dim=1)
+    cdf = cdf / cdf[:, -1:]
+    u = (torch.rand(weights_BK.shape[0], 1, device=weights_BK.device, generator=generator)
+         + torch.arange(n, device=weights_BK.device)) / n
+    return torch.searchsorted(cdf, u.to(cdf.dtype)).clamp_(max=weights_BK.shape[1] - 1)
+
+
+def importance_resample(model: PosePosterior, feats_BF: torch.Tensor, R_BK33: torch.Tensor, t_n_BK3: torch.Tensor,
+                        n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """n of the K proposals per image, drawn in proportion to exp(critic logit) (sampling-importance-resampling).
+
+    See ``CVAEPosePosterior.critic_logits``: the weights exp(s) estimate p(y | x) / q(y | x) for proposals drawn
+    from the CVAE's prior, so the resampled set approximates the true posterior as K / n grows.
+    """
+    logits = model.critic_logits(feats_BF, R_BK33, t_n_BK3)
+    weights = torch.softmax(logits.double(), dim=1)  # float64: the cumulative sum of K weights stays exact
+    idx = systematic_indices(weights, n, generator)
+    rows = torch.arange(idx.shape[0], device=idx.device)[:, None]
+    return R_BK33[rows, idx], t_n_BK3[rows, idx]
+
+
 @torch.inference_mode()
 def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: str = "fp32",
                    generator: torch.Generator | None = None, refine_steps: int = 0,
-                   refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, features: torch.Tensor | None = None
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
+                   refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, features: torch.Tensor | None = None,
+                   importance_factor: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
     """Prepared batch (B, 3, S, S) -> R_BN33, t_BN3 (world units) as float32 tensors on the model's device.
 
     ``features``: the batch's :func:`image_features`, when the caller has them already.
 
     ``refine_steps`` > 0 passes the prior samples through that many rounds of the CVAE's latent chain
     (``CVAEPosePosterior.refine``); 0 is the paper's plain sampling.
+
+    ``importance_factor`` K > 1 (a checkpoint with an importance critic) draws K * n samples that way and keeps
+    n of them by sampling-importance-resampling with the critic's weights (:func:`importance_resample`);
+    1 keeps the n samples as drawn. Kept samples may repeat.
     """
     if n < 1:
         raise InputError(f"number of samples must be positive, got {n}")
     check_refine(refine_steps, refine_temperature)
+    check_importance(importance_factor, model)
     feats = image_features(model, x, precision=precision) if features is None else features
-    R, t_n = model.sample_from_features(feats, n, generator)
+    R, t_n = model.sample_from_features(feats, n * int(importance_factor), generator)
     if refine_steps:
         R, t_n = model.refine(feats.float(), R, t_n, int(refine_steps), refine_temperature, generator)
+    if importance_factor > 1:
+        R, t_n = importance_resample(model, feats.float(), R, t_n, n, generator)
     return R, model.denormalize_t(t_n)
 
 
@@ -159,18 +198,18 @@ def pose_log_likelihood(model: PosePosterior, feats_1F: torch.Tensor, R_N33: np.
 
 def sample(model: PosePosterior, images, n: int = 1000, *, precision: str = "fp32",
            generator: torch.Generator | None = None, refine_steps: int = 0,
-           refine_temperature: float = DEFAULT_REFINE_TEMPERATURE):
+           refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int = 1):
     """n posterior samples of T_world_cam for each image.
 
     ``images``: one uint8 (H, W, 3) RGB image, a list or (B, H, W, 3) array of them, or a prepared float
     tensor (B, 3, S, S). Returns rotations (B, n, 3, 3) and translations (B, n, 3) in world units: float64
     numpy arrays for numpy input, float32 tensors on the model's device for tensor input.
-    ``refine_steps``/``refine_temperature``: see :func:`sample_tensors`.
+    ``refine_steps``/``refine_temperature``/``importance_factor``: see :func:`sample_tensors`.
     """
     device = next(model.parameters()).device
     x = prepare_images(images, model.config, device)
     R, t = sample_tensors(model, x, n, precision=precision, generator=generator, refine_steps=refine_steps,
-                          refine_temperature=refine_temperature)
+                          refine_temperature=refine_temperature, importance_factor=importance_factor)
     if isinstance(images, torch.Tensor):
         return R, t
     return R.cpu().double().numpy(), t.cpu().double().numpy()

@@ -35,7 +35,7 @@ def open_localize_sequence(spec: str):
 
 def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "auto", precision: str = "fp32",
                        model=None, refine_steps: int = 0,
-                       refine_temperature: float = DEFAULT_REFINE_TEMPERATURE):
+                       refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int = 1):
     """``oracle`` (a synthetic sequence's exact posterior) or a checkpoint's model, as a SampleSource.
 
     Pass ``model`` to reuse one already loaded from that checkpoint.
@@ -45,6 +45,8 @@ def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "aut
     if checkpoint == "oracle":
         if refine_steps:
             raise InputError("--refine-steps needs a cvae checkpoint; the oracle has no latent space")
+        if importance_factor != 1:
+            raise InputError("--importance-factor needs a checkpoint with an importance critic; the oracle has none")
         return OracleSamples(n, seed=seed), None
     from .checkpoint import load_checkpoint
     from .device import resolve_device
@@ -53,7 +55,8 @@ def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "aut
     if model is None:
         model = load_checkpoint(checkpoint, resolve_device(device))
     return SampleSource(model, n, seed=seed, precision=resolve_precision(precision, model),
-                        refine_steps=refine_steps, refine_temperature=refine_temperature), model
+                        refine_steps=refine_steps, refine_temperature=refine_temperature,
+                        importance_factor=importance_factor), model
 
 
 def scene_overrides_of(model, scene_name: str) -> dict:

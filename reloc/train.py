@@ -37,7 +37,7 @@ from .model import PosePosterior, build_model
 from .resnet import load_torchvision_weights
 
 BF16_RECALL_TOLERANCE = 0.01
-SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4}
+SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4, "critic": 5}
 
 
 @dataclass
@@ -131,7 +131,7 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     seed = train_cfg.seed
 
     gens = {name: torch.Generator(device=device if name in ("augment", "latent") else "cpu")
-            .manual_seed(derived_seed(seed, ctx.rank, name)) for name in ("crop", "augment", "latent")}
+            .manual_seed(derived_seed(seed, ctx.rank, name)) for name in ("crop", "augment", "latent", "critic")}
     crop_gen = gens["crop"] if train_cfg.augment.random_crop else None
     # One data seed for all ranks: the DistributedSampler shares its permutation, scenes mix in the rank.
     stream, normalization = make_stream(data, model_cfg, train_cfg.batch_size, seed=derived_seed(seed, 0, "data"),
@@ -163,7 +163,8 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
                              f"processes as the run that wrote it")
         stream.load_state_dict(rng["stream"])
         for name, g in gens.items():
-            g.set_state(rng[name])
+            if name in rng:  # checkpoints written before the critic existed hold no "critic" state
+                g.set_state(rng[name])
     net = model
     if ctx.world_size > 1:
         net = torch.nn.parallel.DistributedDataParallel(
@@ -208,8 +209,9 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
             batch = source.next_batch()
             x = augment(to_float(batch.images, device), train_cfg.augment, gens["augment"])
             x = x.contiguous(memory_format=torch.channels_last)
+            extra = {"critic_generator": gens["critic"]} if getattr(model, "critic", None) is not None else {}
             loss, terms = net(x, batch.R_B33.to(device), batch.t_B3.to(device), step=it, cfg=train_cfg,
-                              generator=gens["latent"])
+                              generator=gens["latent"], **extra)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -220,7 +222,7 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
                 if "trans" in row:
                     row["trans_m"] = row["trans"] * normalization.scale
                 history["loss"].append(row)
-                postfix.update({k: f"{row[k]:.3g}" for k in ("kl", "rot", "trans_m", "beta") if k in row})
+                postfix.update({k: f"{row[k]:.3g}" for k in ("kl", "rot", "trans_m", "beta", "critic") if k in row})
                 bar.set_postfix(postfix, refresh=False)
             if val_frames and done % train_cfg.val_every == 0:
                 result = evaluate(model, val_frames, n=train_cfg.val_samples, gamma=train_cfg.val_gamma, seed=seed)

@@ -8,7 +8,8 @@ COMMANDS = ["scene", "info", "train", "evaluate", "sample", "localize", "kidnap"
 
 
 def add_sampling_args(p) -> None:
-    """``--precision``, ``--refine-steps``, ``--refine-temperature``: how posterior samples are drawn."""
+    """``--precision``, ``--refine-steps``, ``--refine-temperature``, ``--importance-factor``: how posterior
+    samples are drawn."""
     from ..config import DEFAULT_REFINE_TEMPERATURE, PRECISIONS
 
     p.add_argument("--precision", choices=PRECISIONS, default="fp32", help="backbone precision (auto: bf16 where "
@@ -17,6 +18,8 @@ def add_sampling_args(p) -> None:
                    "y = f(z, x) after the prior draws (0: the paper's plain sampling)")
     p.add_argument("--refine-temperature", type=float, default=DEFAULT_REFINE_TEMPERATURE,
                    help="scale of q(z|y)'s spread in the chain (1: the chain itself; 0: its mean)")
+    p.add_argument("--importance-factor", type=int, default=1, help="draw this many times the samples and keep "
+                   "the requested number by resampling with the checkpoint's importance critic (1: off)")
 
 
 def add_measurement_args(p) -> None:

@@ -37,10 +37,11 @@ def run(args) -> int:
     frames = open_eval_data(args.data)
     result = evaluate(model, frames, n=args.n, gamma=args.gamma, batch_size=args.batch_size,
                       precision=args.precision, seed=args.seed, progress=not args.no_progress, total=len(frames),
-                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature)
+                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
+                      importance_factor=args.importance_factor)
     write_json(result, args.json, extra={"sampling": {
         "n": args.n, "precision": args.precision, "seed": args.seed, "refine_steps": args.refine_steps,
-        "refine_temperature": args.refine_temperature}})
+        "refine_temperature": args.refine_temperature, "importance_factor": args.importance_factor}})
     print(format_table(result))
     print(f"wrote {args.json}")
     return 0

@@ -45,7 +45,8 @@ def run(args) -> int:
         overrides["layout_seed"] = args.layout_seed
     scene = make_scene(args.scene, **overrides)
     lcfg = LocalizeConfig(n_samples=args.samples, seed=args.seed, refine_steps=args.refine_steps,
-                          refine_temperature=args.refine_temperature, filter=filter_config(args),
+                          refine_temperature=args.refine_temperature, importance_factor=args.importance_factor,
+                          filter=filter_config(args),
                           **measurement_kwargs(args))
     cfg = KidnapConfig(runs=args.runs, frames=args.frames, kidnap_at=args.kidnap_at, first_seed=args.first_seed,
                        localize=lcfg)
@@ -53,7 +54,8 @@ def run(args) -> int:
     def make_samples(r: int):
         return open_sample_source(args.checkpoint, n=args.samples, seed=args.seed + r, device=args.device,
                                   precision=args.precision, model=model, refine_steps=lcfg.refine_steps,
-                                  refine_temperature=lcfg.refine_temperature)[0]
+                                  refine_temperature=lcfg.refine_temperature,
+                                  importance_factor=lcfg.importance_factor)[0]
 
     result = kidnap_experiment(scene, make_samples, cfg, progress=not args.no_progress)
     result["checkpoint"] = args.checkpoint

@@ -44,10 +44,12 @@ def run(args) -> int:
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, injection=args.injection, seed=args.seed,
                          refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
-                         filter=filter_config(args), **measurement_kwargs(args))
+                         importance_factor=args.importance_factor, filter=filter_config(args),
+                         **measurement_kwargs(args))
     samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
                                     precision=args.precision, refine_steps=cfg.refine_steps,
-                                    refine_temperature=cfg.refine_temperature)
+                                    refine_temperature=cfg.refine_temperature,
+                                    importance_factor=cfg.importance_factor)
     recorder = make_recorder_from_args(args, recording_name=seq.name)
     with recorder:
         log_scene(recorder, seq)

@@ -50,7 +50,8 @@ def run(args) -> int:
     model = load_checkpoint(args.checkpoint, device)
     generator = torch.Generator(device=device).manual_seed(args.seed)
     R, t = sample(model, image, args.n, precision=args.precision, generator=generator,
-                  refine_steps=args.refine_steps, refine_temperature=args.refine_temperature)
+                  refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
+                  importance_factor=args.importance_factor)
     save_samples(args.out, R[0], t[0], T_gt_44=T_gt, true_modes_N44=modes)
     print(f"wrote {args.n} samples to {args.out}")
     if args.plot:

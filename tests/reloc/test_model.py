@@ -345,3 +345,20 @@ def test_image_conditioned_encoder_sees_the_image_everywhere_it_encodes():
 def test_unknown_encoder_input_is_named():
     with pytest.raises(InputError, match=r"encoder_input"):
         tiny_model(encoder_input="image")
+
+
+def test_world_plus_camera_translation_head():
+    from reloc.model import pose_from_output
+
+    out = torch.randn(2, 5, 12)
+    R, t = pose_from_output(out)
+    R9, t9 = pose_from_output(out[..., :9])
+    assert torch.allclose(R, R9) and torch.equal(t9, out[..., :3])
+    # t = a + R b: the camera-frame part turns with the decoded rotation
+    assert torch.allclose(t, out[..., :3] + torch.einsum("bmij,bmj->bmi", R, out[..., 9:12]), atol=1e-6)
+    model = tiny_model(translation_head="world+camera")
+    assert model.decoder[-1].out_features == 12
+    R, t = model.eval().sample(torch.rand(2, 3, 16, 16), 4, generator=torch.Generator().manual_seed(0))
+    assert R.shape == (2, 4, 3, 3) and t.shape == (2, 4, 3)
+    with pytest.raises(InputError, match="translation_head"):
+        ModelConfig(translation_head="camera").validate()

@@ -1,0 +1,81 @@
+"""Where a ceiling model's samples go on the views without a landmark: true modes, excluded copies, or between.
+
+    .venv/bin/python benchmarks/ceiling_misses.py --checkpoint runs/ceiling.pt [--n 200] [--seed 1000]
+
+A view without a landmark in sight renders the same image at every symmetric copy of its pose whose own view
+holds no landmark either: those are its true modes. The other copies are *excluded*: the image would show a
+landmark there. Each sample of such a view is put in one of three bins (within 0.3 m / 20 deg):
+- on a true mode;
+- on an excluded copy: the model knows the lattice but not where the landmarks are;
+- on neither: a blend between copies, or a pose off the lattice.
+Also prints the share of samples the least-visited true mode gets (coverage wants >= 0.25 / K).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from reloc.checkpoint import load_checkpoint
+from reloc.data import open_eval_data, open_scene
+from reloc.metrics import MODE_THRESHOLD, rotation_error_deg, translation_error_m
+from reloc.sampling import sample
+from reloc.sources import scene_overrides_of
+
+
+def nearest_within(R_N33, t_N3, T_K44, threshold=MODE_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
+    """(index of the nearest pose in max(t/max_t, r/max_deg), whether it lies within both thresholds)."""
+    max_t, max_deg = threshold
+    t_err = translation_error_m(t_N3[:, None, :], T_K44[None, :, :3, 3])
+    r_err = rotation_error_deg(R_N33[:, None], T_K44[None, :, :3, :3])
+    dist = np.maximum(t_err / max_t, r_err / max_deg)
+    nearest = dist.argmin(1)
+    return nearest, dist[np.arange(len(dist)), nearest] <= 1.0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--n", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--samples", type=int, default=1000)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--importance-factor", type=int, default=1, help="critic resampling (reloc.sampling)")
+    ap.add_argument("--refine-steps", type=int, default=0)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    model = load_checkpoint(args.checkpoint).eval()
+    layout = [f"{k}={v}" for k, v in scene_overrides_of(model, "ceiling").items()]
+    scene = open_scene("synthetic:ceiling" + ("?" + "&".join(layout) if layout else ""))
+    frames = [f for f in open_eval_data("synthetic:ceiling?" + "&".join([f"n={args.n}", f"seed={args.seed}",
+                                                                          *layout]))
+              if scene.landmark_fraction(f.T_world_cam) == 0.0]
+    generator = torch.Generator().manual_seed(0)
+    rows = []
+    for i in range(0, len(frames), 16):
+        batch = frames[i:i + 16]
+        R, t = sample(model, [f.image for f in batch], args.samples, generator=generator,
+                      refine_steps=args.refine_steps, importance_factor=args.importance_factor)
+        for f, Rb, tb in zip(batch, R, t, strict=True):
+            modes = f.true_modes_N44
+            copies = scene.symmetric_copies(f.T_world_cam)
+            _, on_mode = nearest_within(Rb, tb, modes)
+            _, on_copy = nearest_within(Rb, tb, copies)
+            idx, _ = nearest_within(Rb, tb, modes)
+            counts = np.bincount(idx[on_mode], minlength=len(modes)) / len(tb)
+            rows.append((len(modes), len(copies), on_mode.mean(), (on_copy & ~on_mode).mean(),
+                         (~on_copy).mean(), counts.min() * len(modes), counts.max() * len(modes)))
+    r = np.array(rows)
+    print(f"{len(r)} views without a landmark; true modes {r[:, 0].mean():.1f}, symmetric copies in the room "
+          f"{r[:, 1].mean():.1f} (means)")
+    print(f"samples on a true mode {r[:, 2].mean():.3f}, on an excluded copy {r[:, 3].mean():.3f}, "
+          f"on neither {r[:, 4].mean():.3f}")
+    print(f"least / most visited true mode, share x K: median {np.median(r[:, 5]):.2f} / {np.median(r[:, 6]):.2f}"
+          f" (coverage counts a mode from 0.25)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,80 @@
+"""The importance critic: its loss trains only itself, the CVAE trains exactly as without it, resampling."""
+
+import pytest
+import torch
+
+from reloc.checkpoint import load_checkpoint
+from reloc.config import ModelConfig, TrainConfig
+from reloc.errors import InputError
+from reloc.sampling import sample, systematic_indices
+from reloc.train import train
+from tests.reloc.test_model import TINY, random_rotations, tiny_model
+from tests.reloc.test_train import COLORS, tiny_train_cfg
+
+torch.set_num_threads(1)
+
+
+def test_critic_loss_reaches_the_critic_only():
+    model = tiny_model(critic_depth=2).train()
+    images = torch.rand(3, 3, 16, 16)
+    loss, terms = model(images, random_rotations(3), torch.randn(3, 3), step=10,
+                        cfg=TrainConfig(latent_samples=5, critic_negatives=7),
+                        generator=torch.Generator().manual_seed(0), critic_generator=torch.Generator().manual_seed(1))
+    assert set(terms) == {"kl", "rot", "trans", "beta", "critic"}
+    assert 0 < float(terms["critic"]) < 10
+    model.zero_grad()
+    model.critic_loss(model.features(images).detach(), random_rotations(3), torch.randn(3, 3), 7).backward()
+    for name, p in model.named_parameters():
+        assert (p.grad is not None and p.grad.abs().sum() > 0) == name.startswith("critic"), name
+
+
+def test_the_cvae_trains_exactly_as_without_a_critic(tmp_path):
+    cfg = tiny_train_cfg(iters=4)
+    plain = train([COLORS], tmp_path / "plain.pt", TINY, cfg, device="cpu")
+    with_critic = train([COLORS], tmp_path / "critic.pt", ModelConfig(**{**TINY.__dict__, "critic_depth": 2}),
+                        cfg, device="cpu")
+    a, b = plain.model.state_dict(), with_critic.model.state_dict()
+    assert set(b) - set(a) and all(k.startswith("critic") for k in set(b) - set(a))
+    assert all(torch.equal(a[k], b[k]) for k in a)  # same initial weights, batches, latents, updates
+    assert [r["rot"] for r in plain.history["loss"]] == [r["rot"] for r in with_critic.history["loss"]]
+    assert all("critic" in r for r in with_critic.history["loss"])
+    # the critic travels in the checkpoint, and resuming continues it
+    again = train([COLORS], tmp_path / "critic.pt", iters=5, resume=True, device="cpu")
+    assert again.model.config.critic_depth == 2
+    assert load_checkpoint(tmp_path / "critic.pt").critic is not None
+
+
+def test_systematic_indices_follow_the_weights():
+    w = torch.tensor([[0.0, 1.0, 0.0, 3.0], [1.0, 1.0, 1.0, 1.0]], dtype=torch.float64)
+    idx = systematic_indices(w, 8, torch.Generator().manual_seed(0))
+    assert idx.shape == (2, 8)
+    assert torch.bincount(idx[0], minlength=4).tolist() == [0, 2, 0, 6]
+    assert torch.bincount(idx[1], minlength=4).tolist() == [2, 2, 2, 2]
+
+
+def test_importance_resampling_keeps_the_samples_the_critic_favours():
+    model = tiny_model(critic_depth=1).eval()
+    with torch.no_grad():  # a critic that scores a pose by its normalised x translation alone, sharply
+        first = model.critic[0][0]
+        first.weight.zero_()
+        first.bias.zero_()
+        first.weight[0, 0] = 1.0  # input column 0: t_n x
+        model.critic[1].weight.zero_()
+        model.critic[1].weight[0, 0] = 50.0
+    image = torch.rand(1, 3, 16, 16)
+    g = torch.Generator().manual_seed(0)
+    _, t_plain = sample(model, image, 400, generator=g)
+    _, t_sir = sample(model, image, 400, generator=torch.Generator().manual_seed(0), importance_factor=8)
+    assert t_sir.shape == t_plain.shape
+    assert t_sir[0, :, 0].mean() > t_plain[0, :, 0].quantile(0.9)  # the kept samples sit in the favoured tail
+
+
+def test_importance_factor_is_checked():
+    with pytest.raises(InputError, match="importance critic"):
+        sample(tiny_model().eval(), torch.rand(1, 3, 16, 16), 5, importance_factor=2)
+    with pytest.raises(InputError, match="whole number"):
+        sample(tiny_model(critic_depth=1).eval(), torch.rand(1, 3, 16, 16), 5, importance_factor=0)
+    with pytest.raises(InputError, match="critic_depth"):
+        ModelConfig(critic_depth=-1).validate()
+    with pytest.raises(InputError, match="critic_negatives"):
+        TrainConfig(critic_negatives=0).validate()
