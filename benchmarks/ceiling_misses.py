@@ -8,7 +8,10 @@ landmark there. Each sample of such a view is put in one of three bins (within 0
 - on a true mode;
 - on an excluded copy: the model knows the lattice but not where the landmarks are;
 - on neither: a blend between copies, or a pose off the lattice.
-Also prints the share of samples the least-visited true mode gets (coverage wants >= 0.25 / K).
+Also prints the share of samples the least-visited true mode gets (coverage wants >= 0.25 / K), and, by kind
+of view, what the encoder q(z | x, y) puts into z for the true pose (KL to the prior, nats) and how far the
+decoder's reconstruction f(z, x), z ~ q(z | x, y), lands from it: a model that cannot reconstruct a kind of view
+from its own encoder has not learned to read it, whatever the prior samples do.
 """
 
 from __future__ import annotations
@@ -19,9 +22,10 @@ import numpy as np
 import torch
 
 from reloc.checkpoint import load_checkpoint
-from reloc.data import open_eval_data, open_scene
+from reloc.data import images_to_batch, open_eval_data, open_scene, to_float
 from reloc.metrics import MODE_THRESHOLD, rotation_error_deg, translation_error_m
-from reloc.sampling import sample
+from reloc.model import kl_per_dim
+from reloc.sampling import image_features, sample
 from reloc.sources import scene_overrides_of
 
 
@@ -61,9 +65,8 @@ def main() -> int:
         for f, Rb, tb in zip(batch, R, t, strict=True):
             modes = f.true_modes_N44
             copies = scene.symmetric_copies(f.T_world_cam)
-            _, on_mode = nearest_within(Rb, tb, modes)
+            idx, on_mode = nearest_within(Rb, tb, modes)
             _, on_copy = nearest_within(Rb, tb, copies)
-            idx, _ = nearest_within(Rb, tb, modes)
             counts = np.bincount(idx[on_mode], minlength=len(modes)) / len(tb)
             rows.append((len(modes), len(copies), on_mode.mean(), (on_copy & ~on_mode).mean(),
                          (~on_copy).mean(), counts.min() * len(modes), counts.max() * len(modes)))
@@ -74,7 +77,30 @@ def main() -> int:
           f"on neither {r[:, 4].mean():.3f}")
     print(f"least / most visited true mode, share x K: median {np.median(r[:, 5]):.2f} / {np.median(r[:, 6]):.2f}"
           f" (coverage counts a mode from 0.25)")
+    if model.method == "cvae":
+        reconstruction(model, scene, list(open_eval_data("synthetic:ceiling?" + "&".join(
+            [f"n={args.n}", f"seed={args.seed}", *layout]))))
     return 0
+
+
+@torch.no_grad()
+def reconstruction(model, scene, frames) -> None:
+    x = to_float(images_to_batch([f.image for f in frames], model.config), "cpu")
+    feats = image_features(model, x)
+    T = torch.tensor(np.array([f.T_world_cam for f in frames]), dtype=torch.float32)
+    t_n = model.normalize_t(T[:, :3, 3])
+    mu, logvar = model.encode(T[:, :3, :3], t_n, feats)
+    kl = kl_per_dim(mu, logvar).sum(1)
+    eps = torch.randn(len(frames), 50, mu.shape[1], generator=torch.Generator().manual_seed(1))
+    _, t_hat = model.decode(feats, mu[:, None] + (0.5 * logvar).exp()[:, None] * eps)
+    err_m = ((t_hat - t_n[:, None]).norm(dim=-1) * model.normalization.scale).median(1).values.numpy()
+    frac = np.array([scene.landmark_fraction(f.T_world_cam) for f in frames])
+    print(f"{'views':<28} {'n':>4} {'KL (nats)':>10} {'log K':>6} {'reconstruction, median (m)':>27}")
+    for name, m in (("no landmark", frac == 0), ("landmark fragment (< 1 %)", (frac > 0) & (frac < 0.01)),
+                    ("landmark (>= 1 %)", frac >= 0.01)):
+        if m.any():
+            log_k = np.mean([np.log(len(f.true_modes_N44)) for f, keep in zip(frames, m, strict=True) if keep])
+            print(f"{name:<28} {m.sum():>4} {kl[m].mean():>10.2f} {log_k:>6.2f} {np.median(err_m[m]):>27.3f}")
 
 
 if __name__ == "__main__":

@@ -59,7 +59,7 @@ def test_evaluate_writes_exactly_the_documented_json(trained, capsys):
     assert set(result) == {"recall", "gamma", "median_translation_m", "median_rotation_deg", "n_images",
                            "mode_coverage", "mode_precision", "sampling"}
     assert result["sampling"] == {"n": 50, "precision": "fp32", "seed": 0, "refine_steps": 0,
-                                  "refine_temperature": 0.5}
+                                  "refine_temperature": 0.5, "importance_factor": 1}
     assert set(result["recall"]) == {"0.1m_10deg", "0.2m_15deg", "0.3m_20deg"}
     assert result["gamma"] == 0.2 and result["n_images"] == 6
     assert all(0 <= v <= 1 for v in result["recall"].values())

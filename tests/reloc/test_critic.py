@@ -5,7 +5,9 @@ import torch
 
 from reloc.checkpoint import load_checkpoint
 from reloc.config import ModelConfig, TrainConfig
+from reloc.data import open_eval_data
 from reloc.errors import InputError
+from reloc.evaluate import evaluate
 from reloc.sampling import sample, systematic_indices
 from reloc.train import train
 from tests.reloc.test_model import TINY, random_rotations, tiny_model
@@ -42,6 +44,9 @@ def test_the_cvae_trains_exactly_as_without_a_critic(tmp_path):
     again = train([COLORS], tmp_path / "critic.pt", iters=5, resume=True, device="cpu")
     assert again.model.config.critic_depth == 2
     assert load_checkpoint(tmp_path / "critic.pt").critic is not None
+    frames = list(open_eval_data(COLORS + "&n=3"))
+    res = evaluate(again.model, frames, n=20, gamma=0.1, importance_factor=4)
+    assert res.n_images == 3 and 0 <= res.mode_precision <= 1
 
 
 def test_systematic_indices_follow_the_weights():
