@@ -3,7 +3,8 @@
 Run: .venv/bin/python benchmarks/bench_sampling.py [--reps 50] [--threads 2]
 Prints the median (and 10th percentile) over the repetitions, after a warm-up, for the paper's model
 (ResNet-18, average pooling) and the CPU preset's (resnet10, CoordConv + flatten), from a prepared batch;
-plus the decoder alone, the latent refinement's extra cost per step, and the uint8 -> tensor preparation.
+plus the decoder alone, the latent refinement's extra cost per step, the importance critic's resampling
+(``--importance-factor``) on top of a batch's features, and the uint8 -> tensor preparation.
 Weights are random: speed does not depend on them.
 The target is <= 5 ms per 1000 samples at 224 px on 2 cores.
 """
@@ -66,6 +67,14 @@ def main() -> None:
         for steps in (1, 2):
             med, p10 = timed(lambda s=steps: model.refine(feats, R, t_n, s, 0.5, generator), args.reps)
             print(f"latent refinement, {steps} step(s) on {args.n} samples (--refine-steps {steps}): "
+                  f"median {med:.2f} ms (p10 {p10:.2f})")
+    critic_model = build_model("cvae", replace(model.config, critic_depth=3), norm).eval()
+    with torch.inference_mode():
+        for factor in (1, 8):
+            med, p10 = timed(lambda k=factor: sample_tensors(critic_model, x, args.n, features=feats,
+                                                             generator=generator, importance_factor=k), args.reps)
+            print(f"from features, {args.n} samples with --importance-factor {factor} (decoder"
+                  f"{' + critic on ' + str(factor * args.n) + ' proposals + resampling' if factor > 1 else ''}): "
                   f"median {med:.2f} ms (p10 {p10:.2f})")
     image = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     cfg224 = ModelConfig()
