@@ -26,8 +26,9 @@ GAMMA = 0.05
 FRACTION_BINS = ((0.0, 0.01), (0.01, 0.03), (0.03, 1.01))
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def parse_args(doc: str):
+    """The options of the ceiling diagnostics (this script and ceiling_misses.py)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--seed", type=int, default=1000)
@@ -36,12 +37,22 @@ def main() -> int:
     ap.add_argument("--importance-factor", type=int, default=1, help="critic resampling (reloc.sampling)")
     ap.add_argument("--refine-steps", type=int, default=0, help="latent refinement (reloc.sampling)")
     ap.add_argument("--refine-temperature", type=float, default=DEFAULT_REFINE_TEMPERATURE)
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+def load(args):
+    """(model, the ceiling scene it was trained on, the held-out views of ``reloc evaluate``)."""
     torch.set_num_threads(args.threads)
     model = load_checkpoint(args.checkpoint).eval()
     layout = [f"{k}={v}" for k, v in scene_overrides_of(model, "ceiling").items()]
     scene = open_scene("synthetic:ceiling" + ("?" + "&".join(layout) if layout else ""))
     frames = list(open_eval_data("synthetic:ceiling?" + "&".join([f"n={args.n}", f"seed={args.seed}", *layout])))
+    return model, scene, frames
+
+
+def main() -> int:
+    args = parse_args(__doc__)
+    model, scene, frames = load(args)
     generator = torch.Generator().manual_seed(0)  # the latents: the same figures on every run
     rows = []
     for i in range(0, len(frames), 16):

@@ -16,17 +16,14 @@ from its own encoder has not learned to read it, whatever the prior samples do.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
+from ceiling_breakdown import load, parse_args  # this folder's script: the same options and views
 
-from reloc.checkpoint import load_checkpoint
-from reloc.data import images_to_batch, open_eval_data, open_scene, to_float
+from reloc.data import images_to_batch, to_float
 from reloc.metrics import MODE_THRESHOLD, rotation_error_deg, translation_error_m
 from reloc.model import kl_per_dim
 from reloc.sampling import image_features, sample
-from reloc.sources import scene_overrides_of
 
 
 def nearest_within(R_N33, t_N3, T_K44, threshold=MODE_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
@@ -40,28 +37,16 @@ def nearest_within(R_N33, t_N3, T_K44, threshold=MODE_THRESHOLD) -> tuple[np.nda
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", required=True)
-    ap.add_argument("--n", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=1000)
-    ap.add_argument("--samples", type=int, default=1000)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--importance-factor", type=int, default=1, help="critic resampling (reloc.sampling)")
-    ap.add_argument("--refine-steps", type=int, default=0)
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    model = load_checkpoint(args.checkpoint).eval()
-    layout = [f"{k}={v}" for k, v in scene_overrides_of(model, "ceiling").items()]
-    scene = open_scene("synthetic:ceiling" + ("?" + "&".join(layout) if layout else ""))
-    frames = [f for f in open_eval_data("synthetic:ceiling?" + "&".join([f"n={args.n}", f"seed={args.seed}",
-                                                                          *layout]))
-              if scene.landmark_fraction(f.T_world_cam) == 0.0]
+    args = parse_args(__doc__)
+    model, scene, all_frames = load(args)
+    frames = [f for f in all_frames if scene.landmark_fraction(f.T_world_cam) == 0.0]
     generator = torch.Generator().manual_seed(0)
     rows = []
     for i in range(0, len(frames), 16):
         batch = frames[i:i + 16]
         R, t = sample(model, [f.image for f in batch], args.samples, generator=generator,
-                      refine_steps=args.refine_steps, importance_factor=args.importance_factor)
+                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
+                      importance_factor=args.importance_factor)
         for f, Rb, tb in zip(batch, R, t, strict=True):
             modes = f.true_modes_N44
             copies = scene.symmetric_copies(f.T_world_cam)
@@ -78,8 +63,7 @@ def main() -> int:
     print(f"least / most visited true mode, share x K: median {np.median(r[:, 5]):.2f} / {np.median(r[:, 6]):.2f}"
           f" (coverage counts a mode from 0.25)")
     if model.method == "cvae":
-        reconstruction(model, scene, list(open_eval_data("synthetic:ceiling?" + "&".join(
-            [f"n={args.n}", f"seed={args.seed}", *layout]))))
+        reconstruction(model, scene, all_frames)
     return 0
 
 
