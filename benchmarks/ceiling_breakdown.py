@@ -50,21 +50,26 @@ def load(args):
     return model, scene, frames
 
 
-def main() -> int:
-    args = parse_args(__doc__)
-    model, scene, frames = load(args)
+def samples_of(model, frames, args):
+    """(frame, R_N33, t_N3) for every frame, drawn 16 images at a time as ``args`` says."""
     generator = torch.Generator().manual_seed(0)  # the latents: the same figures on every run
-    rows = []
     for i in range(0, len(frames), 16):
         batch = frames[i:i + 16]
         R, t = sample(model, [f.image for f in batch], args.samples, generator=generator,
                       refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
                       importance_factor=args.importance_factor)
-        for f, Rb, tb in zip(batch, R, t, strict=True):
-            R_gt, t_gt = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
-            hit = metrics.query_hits(Rb, tb, R_gt, t_gt, GAMMA)["0.3m_20deg"]
-            cov, prec = metrics.mode_scores(Rb, tb, f.true_modes_N44)
-            rows.append((len(f.true_modes_N44), scene.landmark_fraction(f.T_world_cam), hit, cov, prec))
+        yield from zip(batch, R, t, strict=True)
+
+
+def main() -> int:
+    args = parse_args(__doc__)
+    model, scene, frames = load(args)
+    rows = []
+    for f, Rb, tb in samples_of(model, frames, args):
+        R_gt, t_gt = f.T_world_cam[:3, :3], f.T_world_cam[:3, 3]
+        hit = metrics.query_hits(Rb, tb, R_gt, t_gt, GAMMA)["0.3m_20deg"]
+        cov, prec = metrics.mode_scores(Rb, tb, f.true_modes_N44)
+        rows.append((len(f.true_modes_N44), scene.landmark_fraction(f.T_world_cam), hit, cov, prec))
     rows = np.array(rows, dtype=float)
 
     def line(name: str, mask: np.ndarray) -> str:

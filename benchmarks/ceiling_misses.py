@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from ceiling_breakdown import load, parse_args  # this folder's script: the same options and views
+from ceiling_breakdown import load, parse_args, samples_of  # this folder's script: the same options and views
 
 from reloc.data import images_to_batch, to_float
 from reloc.metrics import MODE_THRESHOLD, rotation_error_deg, translation_error_m
 from reloc.model import kl_per_dim
-from reloc.sampling import image_features, sample
+from reloc.sampling import image_features
 
 
 def nearest_within(R_N33, t_N3, T_K44, threshold=MODE_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
@@ -40,21 +40,15 @@ def main() -> int:
     args = parse_args(__doc__)
     model, scene, all_frames = load(args)
     frames = [f for f in all_frames if scene.landmark_fraction(f.T_world_cam) == 0.0]
-    generator = torch.Generator().manual_seed(0)
     rows = []
-    for i in range(0, len(frames), 16):
-        batch = frames[i:i + 16]
-        R, t = sample(model, [f.image for f in batch], args.samples, generator=generator,
-                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
-                      importance_factor=args.importance_factor)
-        for f, Rb, tb in zip(batch, R, t, strict=True):
-            modes = f.true_modes_N44
-            copies = scene.symmetric_copies(f.T_world_cam)
-            idx, on_mode = nearest_within(Rb, tb, modes)
-            _, on_copy = nearest_within(Rb, tb, copies)
-            counts = np.bincount(idx[on_mode], minlength=len(modes)) / len(tb)
-            rows.append((len(modes), len(copies), on_mode.mean(), (on_copy & ~on_mode).mean(),
-                         (~on_copy).mean(), counts.min() * len(modes), counts.max() * len(modes)))
+    for f, Rb, tb in samples_of(model, frames, args):
+        modes = f.true_modes_N44
+        copies = scene.symmetric_copies(f.T_world_cam)
+        idx, on_mode = nearest_within(Rb, tb, modes)
+        _, on_copy = nearest_within(Rb, tb, copies)
+        counts = np.bincount(idx[on_mode], minlength=len(modes)) / len(tb)
+        rows.append((len(modes), len(copies), on_mode.mean(), (on_copy & ~on_mode).mean(),
+                     (~on_copy).mean(), counts.min() * len(modes), counts.max() * len(modes)))
     r = np.array(rows)
     print(f"{len(r)} views without a landmark; true modes {r[:, 0].mean():.1f}, symmetric copies in the room "
           f"{r[:, 1].mean():.1f} (means)")
