@@ -145,7 +145,8 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
 
     ``importance_factor`` K > 1 (a checkpoint with an importance critic) draws K * n samples that way and keeps
     n of them by sampling-importance-resampling with the critic's weights (:func:`importance_resample`);
-    1 keeps the n samples as drawn. Kept samples may repeat.
+    1 keeps the n samples as drawn. Kept samples may repeat. The critic learned its weights for prior samples;
+    after ``refine_steps`` the proposals follow another distribution, so the two together are a heuristic.
     """
     if n < 1:
         raise InputError(f"number of samples must be positive, got {n}")
