@@ -21,19 +21,9 @@ import torch
 from ceiling_breakdown import load, parse_args, samples_of  # this folder's script: the same options and views
 
 from reloc.data import images_to_batch, to_float
-from reloc.metrics import MODE_THRESHOLD, rotation_error_deg, translation_error_m
+from reloc.metrics import nearest_pose
 from reloc.model import kl_per_dim
 from reloc.sampling import image_features
-
-
-def nearest_within(R_N33, t_N3, T_K44, threshold=MODE_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
-    """(index of the nearest pose in max(t/max_t, r/max_deg), whether it lies within both thresholds)."""
-    max_t, max_deg = threshold
-    t_err = translation_error_m(t_N3[:, None, :], T_K44[None, :, :3, 3])
-    r_err = rotation_error_deg(R_N33[:, None], T_K44[None, :, :3, :3])
-    dist = np.maximum(t_err / max_t, r_err / max_deg)
-    nearest = dist.argmin(1)
-    return nearest, dist[np.arange(len(dist)), nearest] <= 1.0
 
 
 def main() -> int:
@@ -44,8 +34,8 @@ def main() -> int:
     for f, Rb, tb in samples_of(model, frames, args):
         modes = f.true_modes_N44
         copies = scene.symmetric_copies(f.T_world_cam)
-        idx, on_mode = nearest_within(Rb, tb, modes)
-        _, on_copy = nearest_within(Rb, tb, copies)
+        idx, on_mode = nearest_pose(Rb, tb, modes)
+        _, on_copy = nearest_pose(Rb, tb, copies)
         counts = np.bincount(idx[on_mode], minlength=len(modes)) / len(tb)
         rows.append((len(modes), len(copies), on_mode.mean(), (on_copy & ~on_mode).mean(),
                      (~on_copy).mean(), counts.min() * len(modes), counts.max() * len(modes)))

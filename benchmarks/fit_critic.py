@@ -15,12 +15,14 @@ import argparse
 import dataclasses
 import math
 import time
+from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
 from reloc.checkpoint import load_checkpoint, save_checkpoint
 from reloc.data import make_stream, to_float
+from reloc.errors import RelocError
 from reloc.model import build_model
 from reloc.sampling import image_features
 from reloc.train import derived_seed
@@ -42,7 +44,14 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
-    base = load_checkpoint(args.checkpoint)
+    if Path(args.out).exists():
+        raise SystemExit(f"{args.out}: already exists; choose another --out")
+    try:
+        base = load_checkpoint(args.checkpoint)
+    except RelocError as exc:
+        raise SystemExit(str(exc)) from None
+    if base.method != "cvae":
+        raise SystemExit(f"{args.checkpoint} [method]: the critic needs a cvae checkpoint, got {base.method!r}")
     cfg = dataclasses.replace(base.config, critic_depth=args.depth)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(derived_seed(args.seed, 0, "critic"))
@@ -55,6 +64,9 @@ def main() -> int:
         p.requires_grad_(name.startswith("critic"))
     train_cfg = dataclasses.replace(base.train_config, critic_negatives=args.negatives,
                                     critic_jitter_t=args.jitter_t, critic_jitter_deg=args.jitter_deg)
+    # cosine decay to 2 % over this fit, no warm-up (TrainConfig.lr_at)
+    schedule = dataclasses.replace(train_cfg, lr=args.lr, iters=args.iters, lr_schedule="cosine", lr_min_ratio=0.02,
+                                   lr_warmup_iters=0)
     stream, _ = make_stream(base.data_specs, base.config, args.batch_size, seed=derived_seed(args.seed + 1, 0, "data"),
                             ambiguous_fraction=train_cfg.ambiguous_fraction,
                             fragment_fraction=train_cfg.fragment_fraction)
@@ -64,8 +76,8 @@ def main() -> int:
     bar = tqdm(range(args.iters), desc="critic", unit="it", dynamic_ncols=True)
     running = None
     for it in bar:
-        for group in optimizer.param_groups:  # cosine decay to 2 %
-            group["lr"] = args.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * it / args.iters)))
+        for group in optimizer.param_groups:
+            group["lr"] = schedule.lr_at(it)
         batch = stream.next_batch()
         feats = image_features(model, to_float(batch.images, "cpu")).clone()
         loss = model.critic_loss(feats, batch.R_B33, model.normalize_t(batch.t_B3), args.negatives, generator,

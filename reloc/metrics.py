@@ -67,6 +67,17 @@ def point_errors(R_N33, t_N3, R_gt_33, t_gt_3) -> tuple[float, float]:
     return float(translation_error_m(t, t_gt_3)), float(rotation_error_deg(R, R_gt_33))
 
 
+def nearest_pose(R_N33, t_N3, T_K44, threshold=MODE_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
+    """For each sample: the index of the nearest of K poses in max(t_err / max_t, r_err / max_deg), and whether
+    it lies within both thresholds of it, (N,) each."""
+    max_t, max_deg = threshold
+    t_err = translation_error_m(t_N3[:, None, :], T_K44[None, :, :3, 3])  # (N, K)
+    r_err = rotation_error_deg(R_N33[:, None], T_K44[None, :, :3, :3])  # (N, K)
+    dist = np.maximum(t_err / max_t, r_err / max_deg)
+    nearest = dist.argmin(1)
+    return nearest, dist[np.arange(len(dist)), nearest] <= 1.0
+
+
 def mode_scores(R_N33, t_N3, modes_K44, *, share: float = 0.25, threshold=MODE_THRESHOLD) -> tuple[float, float]:
     """(coverage, precision) of one query's samples against its K true modes (T_world_cam, (K, 4, 4)).
 
@@ -74,15 +85,10 @@ def mode_scores(R_N33, t_N3, modes_K44, *, share: float = 0.25, threshold=MODE_T
     mode only when within both thresholds. Coverage: fraction of modes with >= share * n / K such samples.
     Precision: fraction of samples within the thresholds of some true mode.
     """
-    max_t, max_deg = threshold
     modes = np.asarray(modes_K44, dtype=float)
     if modes.ndim != 3 or modes.shape[1:] != (4, 4) or len(modes) == 0:
         raise ValueError(f"modes must have shape (K, 4, 4) with K >= 1, got {modes.shape}")
-    t_err = translation_error_m(t_N3[:, None, :], modes[None, :, :3, 3])  # (N, K)
-    r_err = rotation_error_deg(R_N33[:, None], modes[None, :, :3, :3])  # (N, K)
-    dist = np.maximum(t_err / max_t, r_err / max_deg)
-    nearest = dist.argmin(1)
-    close = dist[np.arange(len(dist)), nearest] <= 1.0
+    nearest, close = nearest_pose(R_N33, t_N3, modes, threshold)
     counts = np.bincount(nearest[close], minlength=len(modes))
     coverage = float(np.mean(counts >= share * len(t_N3) / len(modes)))
     return coverage, float(close.mean())

@@ -279,7 +279,8 @@ class CVAEPosePosterior(PosePosterior):
         of the scene (half a turn on the ceiling) has its offset b turned with it; the paper's world-frame
         output has to learn that product of a z-dependent rotation and an image-dependent offset in its ReLU
         layers, and on the ceiling's views without a landmark it had not after 10 500 steps (held-out
-        reconstruction from q(z | x, y) 0.37 m median error, against 0.06-0.09 m for views with a landmark).
+        reconstruction from q(z | x, y) 0.39 m median error, against 0.07-0.09 m for views with a landmark;
+        benchmarks/ceiling_misses.py).
         """
         hidden = self.image_embed(feats_BF).unsqueeze(1) + self.latent_embed(z_BMd.to(feats_BF.dtype))
         return pose_from_output(self.decoder(hidden))
@@ -313,10 +314,10 @@ class CVAEPosePosterior(PosePosterior):
         the softmax of s should pick the true one. The optimal critic is s(x, y) = log p(y | x) / q(y | x) + c(x)
         (Oord et al. 2018, sec. 2.2; Ma & Collins 2018), with q the CVAE's distribution of prior samples, so
         resampling prior samples in proportion to exp(s) is sampling-importance-resampling towards p(y | x)
-        without knowing q's density (which a CVAE does not give). What it corrects on the ceiling: a view with
-        no landmark in sight has as its modes only the symmetric copies whose own view holds no landmark either;
-        the decoder also sends prior draws to the other copies (where a landmark would be in view), and the
-        critic, which sees the pose, learns that those are never the true one for such an image.
+        without knowing q's density (which a CVAE does not give). What it corrects on the ceiling: on a view
+        with no landmark in sight most prior draws land between the symmetric copies or on copies where a
+        landmark would be in view (benchmarks/ceiling_misses.py); the critic, which sees the pose, learns that
+        those are never the true one for such an image.
         """
         if self.critic is None:
             raise InputError("this checkpoint has no importance critic (model.critic_depth is 0)")

@@ -109,7 +109,10 @@ def check_importance(factor: int, model: PosePosterior | None = None) -> None:
 
 def systematic_indices(weights_BK: torch.Tensor, n: int, generator: torch.Generator | None = None
                        ) -> torch.Tensor:
-    """n indices per row drawn by systematic resampling from the rows' (unnormalised) weights, (B, n)."""
+    """n indices per row drawn by systematic resampling from the rows' (unnormalised) weights, (B, n).
+
+    Batched in torch on the samples' device; filter/'s resamplers take one numpy weight vector at a time.
+    """
     cdf = torch.cumsum(weights_BK, dim=1)
     cdf = cdf / cdf[:, -1:]
     u = (torch.rand(weights_BK.shape[0], 1, device=weights_BK.device, generator=generator)

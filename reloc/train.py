@@ -198,6 +198,8 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
             save_checkpoint(out, model, train_cfg, iteration=iteration, optimizer=optimizer, rng=states,
                             history=history, data=list(data), inference_precision=precision)
 
+    # Only a model with an importance critic takes (and draws from) the critic's generator.
+    extra = {"critic_generator": gens["critic"]} if getattr(model, "critic", None) is not None else {}
     bar = tqdm(total=train_cfg.iters, initial=start, desc="train", unit="it",
                disable=not (progress and ctx.is_main), dynamic_ncols=True)
     postfix: dict[str, str] = {}
@@ -209,7 +211,6 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
             batch = source.next_batch()
             x = augment(to_float(batch.images, device), train_cfg.augment, gens["augment"])
             x = x.contiguous(memory_format=torch.channels_last)
-            extra = {"critic_generator": gens["critic"]} if getattr(model, "critic", None) is not None else {}
             loss, terms = net(x, batch.R_B33.to(device), batch.t_B3.to(device), step=it, cfg=train_cfg,
                               generator=gens["latent"], **extra)
             optimizer.zero_grad(set_to_none=True)
