@@ -34,6 +34,8 @@ def main() -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--iters", type=int, default=2000)
     ap.add_argument("--depth", type=int, default=3)
+    ap.add_argument("--cnn-width", type=int, default=0, help="the critic's own image CNN (0: none)")
+    ap.add_argument("--fresh", action="store_true", help="do not start from the checkpoint's own critic")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--negatives", type=int, default=64)
     ap.add_argument("--batch-size", type=int, default=32)
@@ -52,11 +54,15 @@ def main() -> int:
         raise SystemExit(str(exc)) from None
     if base.method != "cvae":
         raise SystemExit(f"{args.checkpoint} [method]: the critic needs a cvae checkpoint, got {base.method!r}")
-    cfg = dataclasses.replace(base.config, critic_depth=args.depth)
+    cfg = dataclasses.replace(base.config, critic_depth=args.depth, critic_cnn_width=args.cnn_width)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(derived_seed(args.seed, 0, "critic"))
         model = build_model(base.method, cfg, base.normalization)
-    missing, unexpected = model.load_state_dict(base.state_dict(), strict=False)
+    # the checkpoint's own critic is fine-tuned when its layers fit this one (--fresh: start anew)
+    own = model.state_dict()
+    state = {k: v for k, v in base.state_dict().items()
+             if not k.startswith("critic") or (not args.fresh and k in own and own[k].shape == v.shape)}
+    missing, unexpected = model.load_state_dict(state, strict=False)
     assert not unexpected and all(k.startswith("critic") for k in missing), (missing, unexpected)
     model.inference_precision, model.data_specs = base.inference_precision, base.data_specs
     params = [p for name, p in model.named_parameters() if name.startswith("critic")]
@@ -79,9 +85,10 @@ def main() -> int:
         for group in optimizer.param_groups:
             group["lr"] = schedule.lr_at(it)
         batch = stream.next_batch()
-        feats = image_features(model, to_float(batch.images, "cpu")).clone()
+        x = to_float(batch.images, "cpu")
+        feats = image_features(model, x).clone()
         loss = model.critic_loss(feats, batch.R_B33, model.normalize_t(batch.t_B3), args.negatives, generator,
-                                 train_cfg.critic_jitter_t, train_cfg.critic_jitter_deg)
+                                 train_cfg.critic_jitter_t, train_cfg.critic_jitter_deg, images=x)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

@@ -66,6 +66,9 @@ class ModelConfig:
     # exp(s) (reloc.sampling, ``importance_factor``) follow the true posterior more closely (see
     # CVAEPosePosterior.critic_logits).
     critic_depth: int = 0
+    # Width of the critic's own small CNN of the image (0 = none: the critic sees the CVAE's detached features
+    # only). Its five stride-2 conv layers have w, 2w, 2w, 4w, 4w channels (CVAEPosePosterior.critic_context).
+    critic_cnn_width: int = 0
     image_size: int = 224  # square crop fed to the network
     resize_size: int = 256  # images are first resized so that their shortest edge has this length
 
@@ -82,6 +85,9 @@ class ModelConfig:
                      "encoder_depth", "image_size"):
             checks.append((getattr(self, name) >= 1, name, "a positive integer"))
         checks.append((self.critic_depth >= 0, "critic_depth", "a whole number >= 0 (0: no critic)"))
+        checks.append((self.critic_cnn_width >= 0, "critic_cnn_width", "a whole number >= 0 (0: no CNN)"))
+        checks.append((self.critic_cnn_width == 0 or self.critic_depth > 0, "critic_cnn_width",
+                       "0 unless critic_depth > 0 (the CNN is part of the critic)"))
         for ok, name, expected in checks:
             if not ok:
                 raise InputError(f"{where} [{name}]: expected {expected}, got {getattr(self, name)!r}")
@@ -152,6 +158,14 @@ class TrainConfig:
     # per axis in normalised units (0.0125 = 3 cm at the ceiling's scale of 2.4 m), rotation per axis in degrees.
     critic_jitter_t: float = 0.0125
     critic_jitter_deg: float = 3.0
+    # A critic stage after the CVAE's ``iters`` (0 = none): this many more steps train the critic alone against
+    # the finished, frozen CVAE, with features and negatives as at test time (eval mode, no augmentation) and
+    # its own learning rate ``critic_lr``, cosine-decayed to lr_min_ratio over the stage (critic_lr_at). Why:
+    # the critic estimates log p / q for the q it will resample from, the final CVAE's; beside a CVAE that is
+    # still learning it chases a moving q at the CVAE's decaying learning rate. With ``critic_weight`` 0 the
+    # critic trains in this stage only.
+    critic_iters: int = 0
+    critic_lr: float = 1e-3
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # Precision of the ResNet during training: "fp32" (the paper), "bf16" (autocast; the MLPs and the loss
     # stay fp32), or "auto" (bf16 where the hardware does it natively, see reloc.device.bf16_is_fast).
@@ -197,6 +211,12 @@ class TrainConfig:
             factor *= (step + 1) / self.lr_warmup_iters
         return self.lr * factor
 
+    def critic_lr_at(self, stage_step: int) -> float:
+        """Learning rate of step ``stage_step`` (0-based) of the critic stage (``critic_iters``): cosine decay."""
+        progress = min(1.0, stage_step / max(1, self.critic_iters))
+        return self.critic_lr * (self.lr_min_ratio
+                                 + (1.0 - self.lr_min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress)))
+
     def validate(self, where: str = "train config") -> None:
         for name in ("iters", "batch_size", "latent_samples", "val_size", "val_samples", "ckpt_every",
                      "log_every", "schedule_reference_iters"):
@@ -218,6 +238,9 @@ class TrainConfig:
         for name in ("critic_jitter_t", "critic_jitter_deg"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{where} [{name}]: expected >= 0, got {getattr(self, name)!r}")
+        if self.critic_iters < 0 or not self.critic_lr > 0:
+            raise InputError(f"{where} [critic_iters, critic_lr]: expected a whole number >= 0 and a positive "
+                             f"rate, got {self.critic_iters!r}, {self.critic_lr!r}")
         if self.critic_negatives < 1:
             raise InputError(f"{where} [critic_negatives]: expected a positive integer, got {self.critic_negatives!r}")
         if not self.prior_wta_weight >= 0:

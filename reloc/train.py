@@ -130,7 +130,7 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     train_cfg.validate()
     seed = train_cfg.seed
 
-    gens = {name: torch.Generator(device=device if name in ("augment", "latent") else "cpu")
+    gens = {name: torch.Generator(device=device if name in ("augment", "latent", "critic") else "cpu")
             .manual_seed(derived_seed(seed, ctx.rank, name)) for name in ("crop", "augment", "latent", "critic")}
     crop_gen = gens["crop"] if train_cfg.augment.random_crop else None
     # One data seed for all ranks: the DistributedSampler shares its permutation, scenes mix in the rank.
@@ -199,12 +199,28 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
                             history=history, data=list(data), inference_precision=precision)
 
     # Only a model with an importance critic takes (and draws from) the critic's generator.
-    extra = {"critic_generator": gens["critic"]} if getattr(model, "critic", None) is not None else {}
-    bar = tqdm(total=train_cfg.iters, initial=start, desc="train", unit="it",
+    has_critic = getattr(model, "critic", None) is not None
+    extra = {"critic_generator": gens["critic"]} if has_critic else {}
+    if train_cfg.critic_iters and not has_critic:
+        raise InputError("train config [critic_iters]: a critic stage needs model.critic_depth > 0")
+    total = train_cfg.iters + train_cfg.critic_iters
+    bar = tqdm(total=total, initial=start, desc="train", unit="it",
                disable=not (progress and ctx.is_main), dynamic_ncols=True)
     postfix: dict[str, str] = {}
     try:
-        for it in range(start, train_cfg.iters):
+        for it in range(start, total):
+            if it >= train_cfg.iters:  # the critic stage
+                row = critic_step(model, source.next_batch(), optimizer, train_cfg, it - train_cfg.iters,
+                                  gens["critic"], device, ctx)
+                done = it + 1
+                if done % train_cfg.log_every == 0 or done == total:
+                    history["loss"].append({"iter": done, **row})
+                    postfix["critic"] = f"{row['critic']:.3g}"
+                    bar.set_postfix(postfix, refresh=False)
+                bar.update(1)
+                if done % train_cfg.ckpt_every == 0 and done < total:
+                    checkpoint(done)
+                continue
             lr = train_cfg.lr_at(it)
             for group in optimizer.param_groups:
                 group["lr"] = lr
@@ -232,7 +248,7 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
                 postfix["val@" + loose] = f"{result.recall[loose]:.2f}"
                 bar.set_postfix(postfix, refresh=False)
             bar.update(1)
-            if done % train_cfg.ckpt_every == 0 and done < train_cfg.iters:
+            if done % train_cfg.ckpt_every == 0 and done < total:
                 checkpoint(done)
     finally:
         if source is not stream:
@@ -243,13 +259,42 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     if ctx.is_main and val_frames:
         precision, comparison = choose_precision(model, val_frames, train_cfg, device)
         history["precision"] = comparison
-    checkpoint(train_cfg.iters, precision)
+    checkpoint(total, precision)
     model.features.autocast_dtype = None
     model.eval()
     model.inference_precision = precision
     model.data_specs = list(data)
     model.train_config = train_cfg  # as load_checkpoint sets it (reloc.sampling.pose_log_likelihood reads it)
     return TrainResult(model, out, history, precision, ctx.is_main)
+
+
+def critic_step(model: PosePosterior, batch, optimizer: torch.optim.Optimizer, train_cfg: TrainConfig,
+                stage_step: int, generator: torch.Generator, device: torch.device, ctx: DistContext) -> dict:
+    """One step of the critic stage (``TrainConfig.critic_iters``): the critic's loss against the frozen CVAE.
+
+    Features and negatives as at test time: eval mode (BatchNorm's running statistics), the images as rendered
+    (no augmentation). Only the critic's parameters get gradients, so the shared optimiser (AdamW skips a
+    parameter without one) moves nothing else. Under DDP the critic's gradients are averaged here by hand:
+    this step bypasses the DDP wrapper, whose forward is the CVAE's loss.
+    """
+    model.eval()
+    for group in optimizer.param_groups:
+        group["lr"] = train_cfg.critic_lr_at(stage_step)
+    x = to_float(batch.images, device).contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        feats = model.features(x)
+    loss = model.critic_loss(feats, batch.R_B33.to(device), model.normalize_t(batch.t_B3.to(device)),
+                             train_cfg.critic_negatives, generator, train_cfg.critic_jitter_t,
+                             train_cfg.critic_jitter_deg, images=x)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if ctx.world_size > 1:
+        for p in model.parameters():
+            if p.grad is not None:
+                dist.all_reduce(p.grad)
+                p.grad /= ctx.world_size
+    optimizer.step()
+    return {"lr": optimizer.param_groups[0]["lr"], "critic": float(loss.detach())}
 
 
 def choose_precision(model: PosePosterior, frames, train_cfg: TrainConfig, device: torch.device

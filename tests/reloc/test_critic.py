@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from reloc.checkpoint import load_checkpoint
+from reloc import train as train_module
+from reloc.checkpoint import load_checkpoint, read_checkpoint
 from reloc.config import ModelConfig, TrainConfig
 from reloc.data import open_eval_data
 from reloc.errors import InputError
@@ -83,3 +84,62 @@ def test_importance_factor_is_checked():
         ModelConfig(critic_depth=-1).validate()
     with pytest.raises(InputError, match="critic_negatives"):
         TrainConfig(critic_negatives=0).validate()
+
+
+def test_a_critic_with_its_own_cnn_needs_the_images_and_trains_only_itself():
+    model = tiny_model(critic_depth=2, critic_cnn_width=2).eval()
+    images = torch.rand(3, 3, 16, 16)
+    feats = model.features(images).detach()
+    with pytest.raises(InputError, match="pass the images"):
+        model.critic_context(feats)
+    assert model.critic_context(feats, images).shape == (3, 2 * model.config.embed_dim)
+    model.zero_grad()
+    model.critic_loss(feats, random_rotations(3), torch.randn(3, 3), 7, images=images).backward()
+    grads = {name for name, p in model.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert any(name.startswith("critic_cnn") for name in grads) and all(name.startswith("critic") for name in grads)
+    _, t = sample(model, images, 10, generator=torch.Generator().manual_seed(0), importance_factor=3)
+    assert t.shape == (3, 10, 3)
+    with pytest.raises(InputError, match="critic_cnn_width"):
+        ModelConfig(critic_cnn_width=4).validate()  # a CNN without a critic
+
+
+def test_the_critic_stage_trains_the_critic_alone(tmp_path):
+    model_cfg = ModelConfig(**{**TINY.__dict__, "critic_depth": 2, "critic_cnn_width": 2})
+    plain = train([COLORS], tmp_path / "plain.pt", TINY, tiny_train_cfg(iters=4), device="cpu")
+    cfg = TrainConfig(**{**tiny_train_cfg(iters=4).__dict__, "critic_weight": 0.0, "critic_iters": 4,
+                         "critic_negatives": 5, "ckpt_every": 2})
+    staged = train([COLORS], tmp_path / "staged.pt", model_cfg, cfg, device="cpu")
+    a, b = plain.model.state_dict(), staged.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # the CVAE: as trained without a critic, untouched by the stage
+    rows = staged.history["loss"]
+    assert [r["iter"] for r in rows if "critic" in r] == [5, 6, 7, 8]  # critic_weight 0: no critic in stage 1
+    assert read_checkpoint(tmp_path / "staged.pt")["iteration"] == 8
+    no_stage = TrainConfig(**{**cfg.__dict__, "critic_iters": 0})
+    untrained = train([COLORS], tmp_path / "untrained.pt", model_cfg, no_stage, device="cpu").model.state_dict()
+    assert not all(torch.equal(untrained[k], b[k]) for k in b if k.startswith("critic"))  # the stage moved it
+    with pytest.raises(InputError, match="critic_iters"):
+        train([COLORS], tmp_path / "bad.pt", TINY, cfg, device="cpu")
+
+
+def test_an_interrupted_critic_stage_resumes_exactly(tmp_path, monkeypatch):
+    model_cfg = ModelConfig(**{**TINY.__dict__, "critic_depth": 2})
+    cfg = TrainConfig(**{**tiny_train_cfg(iters=3).__dict__, "critic_iters": 4, "critic_negatives": 5,
+                         "ckpt_every": 2})
+    whole = train([COLORS], tmp_path / "whole.pt", model_cfg, cfg, device="cpu")
+    steps, real_step = [], train_module.critic_step
+
+    def stop_after_three(*args, **kwargs):  # the checkpoint at iteration 6 (3 + 3) is on disk, then it stops
+        if len(steps) == 3:
+            raise KeyboardInterrupt
+        steps.append(1)
+        return real_step(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "critic_step", stop_after_three)
+    with pytest.raises(KeyboardInterrupt):
+        train([COLORS], tmp_path / "split.pt", model_cfg, cfg, device="cpu")
+    monkeypatch.setattr(train_module, "critic_step", real_step)
+    assert read_checkpoint(tmp_path / "split.pt")["iteration"] == 6
+    resumed = train([COLORS], tmp_path / "split.pt", resume=True, device="cpu")
+    a, b = whole.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert [r["critic"] for r in whole.history["loss"][-2:]] == [r["critic"] for r in resumed.history["loss"][-2:]]
