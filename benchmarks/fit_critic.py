@@ -34,7 +34,6 @@ def main() -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--iters", type=int, default=2000)
     ap.add_argument("--depth", type=int, default=3)
-    ap.add_argument("--cnn-width", type=int, default=0, help="the critic's own image CNN (0: none)")
     ap.add_argument("--fresh", action="store_true", help="do not start from the checkpoint's own critic")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--negatives", type=int, default=64)
@@ -54,7 +53,7 @@ def main() -> int:
         raise SystemExit(str(exc)) from None
     if base.method != "cvae":
         raise SystemExit(f"{args.checkpoint} [method]: the critic needs a cvae checkpoint, got {base.method!r}")
-    cfg = dataclasses.replace(base.config, critic_depth=args.depth, critic_cnn_width=args.cnn_width)
+    cfg = dataclasses.replace(base.config, critic_depth=args.depth)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(derived_seed(args.seed, 0, "critic"))
         model = build_model(base.method, cfg, base.normalization)
@@ -85,10 +84,9 @@ def main() -> int:
         for group in optimizer.param_groups:
             group["lr"] = schedule.lr_at(it)
         batch = stream.next_batch()
-        x = to_float(batch.images, "cpu")
-        feats = image_features(model, x).clone()
+        feats = image_features(model, to_float(batch.images, "cpu")).clone()
         loss = model.critic_loss(feats, batch.R_B33, model.normalize_t(batch.t_B3), args.negatives, generator,
-                                 train_cfg.critic_jitter_t, train_cfg.critic_jitter_deg, images=x)
+                                 train_cfg.critic_jitter_t, train_cfg.critic_jitter_deg)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

@@ -66,9 +66,6 @@ class ModelConfig:
     # exp(s) (reloc.sampling, ``importance_factor``) follow the true posterior more closely (see
     # CVAEPosePosterior.critic_logits).
     critic_depth: int = 0
-    # Width of the critic's own small CNN of the image (0 = none: the critic sees the CVAE's detached features
-    # only). Its five stride-2 conv layers have w, 2w, 2w, 4w, 4w channels (CVAEPosePosterior.critic_context).
-    critic_cnn_width: int = 0
     image_size: int = 224  # square crop fed to the network
     resize_size: int = 256  # images are first resized so that their shortest edge has this length
 
@@ -85,9 +82,6 @@ class ModelConfig:
                      "encoder_depth", "image_size"):
             checks.append((getattr(self, name) >= 1, name, "a positive integer"))
         checks.append((self.critic_depth >= 0, "critic_depth", "a whole number >= 0 (0: no critic)"))
-        checks.append((self.critic_cnn_width >= 0, "critic_cnn_width", "a whole number >= 0 (0: no CNN)"))
-        checks.append((self.critic_cnn_width == 0 or self.critic_depth > 0, "critic_cnn_width",
-                       "0 unless critic_depth > 0 (the CNN is part of the critic)"))
         for ok, name, expected in checks:
             if not ok:
                 raise InputError(f"{where} [{name}]: expected {expected}, got {getattr(self, name)!r}")
@@ -166,6 +160,11 @@ class TrainConfig:
     # critic trains in this stage only.
     critic_iters: int = 0
     critic_lr: float = 1e-3
+    # Views the critic stage trains on: 0 = a fresh batch from the training stream at every step; N > 0 = N views
+    # drawn once from a stream of their own, their features computed once, then batches drawn from that pool
+    # (train.CriticPool). Why: with the CVAE frozen the features of a view never change, and rendering and the
+    # backbone were 3/4 of a critic step (ceiling, cpu preset: 17 + 37 of 75 ms on one thread).
+    critic_pool: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # Precision of the ResNet during training: "fp32" (the paper), "bf16" (autocast; the MLPs and the loss
     # stay fp32), or "auto" (bf16 where the hardware does it natively, see reloc.device.bf16_is_fast).
@@ -238,6 +237,8 @@ class TrainConfig:
         for name in ("critic_jitter_t", "critic_jitter_deg"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{where} [{name}]: expected >= 0, got {getattr(self, name)!r}")
+        if self.critic_pool < 0:
+            raise InputError(f"{where} [critic_pool]: expected a whole number >= 0, got {self.critic_pool!r}")
         if self.critic_iters < 0 or not self.critic_lr > 0:
             raise InputError(f"{where} [critic_iters, critic_lr]: expected a whole number >= 0 and a positive "
                              f"rate, got {self.critic_iters!r}, {self.critic_lr!r}")

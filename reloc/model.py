@@ -174,25 +174,6 @@ def mlp(in_dim: int, hidden: int, depth: int, out_dim: int) -> nn.Sequential:
     return nn.Sequential(*layers, nn.Linear(hidden if depth else in_dim, out_dim))
 
 
-def critic_cnn(width: int, image_size: int, out_dim: int) -> nn.Sequential:
-    """The importance critic's own image path: five stride-2 3x3 conv+ReLU (w, 2w, 2w, 4w, 4w channels),
-    flattened (where in the image something shows is kept), then Linear+ReLU(out_dim). Input: [0, 1] RGB.
-
-    Why a critic may want its own: the CVAE's features hold what its decoder needed, and where a view shows
-    only a sliver of a landmark at the border (the ceiling's "fragments", median 47 px) the decoder often
-    ignores it and names the copy through z instead, so the features, and a critic that reads only them,
-    miss the one cue that fixes the pose. This path learns from the critic's loss alone.
-    """
-    layers, channels, size = [], 3, image_size
-    for w in (width, 2 * width, 2 * width, 4 * width, 4 * width):
-        conv = nn.Conv2d(channels, w, 3, stride=2, padding=1)
-        nn.init.kaiming_normal_(conv.weight, nonlinearity="relu")
-        nn.init.zeros_(conv.bias)
-        layers += [conv, nn.ReLU()]
-        channels, size = w, (size + 1) // 2
-    return nn.Sequential(*layers, nn.Flatten(), relu_linear(channels * size * size, out_dim))
-
-
 def decoder_outputs(cfg: ModelConfig) -> int:
     """Width of a decoder's output layer: translation (3, or 6 for "world+camera") and 6-D rotation."""
     return 12 if cfg.translation_head == "world+camera" else 9
@@ -283,14 +264,10 @@ class CVAEPosePosterior(PosePosterior):
             self.encoder = mlp(9 + e, h, cfg.encoder_depth, 2 * cfg.latent_dim)
         else:
             self.encoder = mlp(9, h, cfg.encoder_depth, 2 * cfg.latent_dim)
-        self.critic_image_embed = self.critic = self.critic_cnn = None
+        self.critic_image_embed = self.critic = None
         if cfg.critic_depth > 0:  # built last, so the layers above draw the same initial weights with or without it
             self.critic_image_embed = relu_linear(self.features.out_dim, e)
-            context = e
-            if cfg.critic_cnn_width > 0:
-                self.critic_cnn = critic_cnn(cfg.critic_cnn_width, cfg.image_size, e)
-                context += e
-            self.critic = mlp(9 * (1 + 2 * CRITIC_FREQUENCIES) + context, h, cfg.critic_depth, 1)
+            self.critic = mlp(9 * (1 + 2 * CRITIC_FREQUENCIES) + e, h, cfg.critic_depth, 1)
 
     def decode(self, feats_BF: torch.Tensor, z_BMd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Features (B, F) and latents (B, M, d) -> R (B, M, 3, 3), normalised t (B, M, 3).
@@ -330,18 +307,12 @@ class CVAEPosePosterior(PosePosterior):
         mu, logvar = self.encoder(y).chunk(2, dim=-1)
         return mu, logvar.clamp(-30.0, 20.0)  # keeps exp() finite; never active in normal training
 
-    def critic_context(self, feats_BF: torch.Tensor, images: torch.Tensor | None = None) -> torch.Tensor:
-        """What the importance critic knows of each image (B, C): its own Linear+ReLU of the (detached) CVAE
-        features and, with ``critic_cnn_width`` > 0, its own small CNN of the [0, 1] images (B, 3, S, S)."""
+    def critic_context(self, feats_BF: torch.Tensor) -> torch.Tensor:
+        """What the importance critic knows of each image (B, E): its own Linear+ReLU of the detached features,
+        computed once per image for all the poses it scores."""
         if self.critic is None:
             raise InputError("this checkpoint has no importance critic (model.critic_depth is 0)")
-        context = self.critic_image_embed(feats_BF.detach().float())
-        if self.critic_cnn is not None:
-            if images is None:
-                raise InputError("this importance critic reads the image itself (model.critic_cnn_width > 0); "
-                                 "pass the images")
-            context = torch.cat([context, self.critic_cnn(images.float())], -1)
-        return context
+        return self.critic_image_embed(feats_BF.detach().float())
 
     def critic_logits(self, context_BC: torch.Tensor, R_BK33: torch.Tensor, t_n_BK3: torch.Tensor) -> torch.Tensor:
         """The importance critic's logits s(x, y) (B, K) for K poses of each of B images (``critic_context``).
@@ -431,14 +402,14 @@ class CVAEPosePosterior(PosePosterior):
             terms["wta"] = wta.detach()
         if self.critic is not None and cfg.critic_weight > 0:
             critic = self.critic_loss(feats.detach(), R_B33, t_n, cfg.critic_negatives, critic_generator,
-                                      cfg.critic_jitter_t, cfg.critic_jitter_deg, images=images)
+                                      cfg.critic_jitter_t, cfg.critic_jitter_deg)
             loss = loss + cfg.critic_weight * critic
             terms["critic"] = critic.detach()
         return loss, terms
 
     def critic_loss(self, feats_BF: torch.Tensor, R_B33: torch.Tensor, t_n_B3: torch.Tensor, negatives: int,
-                    generator: torch.Generator | None = None, jitter_t: float = 0.0, jitter_deg: float = 0.0,
-                    images: torch.Tensor | None = None) -> torch.Tensor:
+                    generator: torch.Generator | None = None, jitter_t: float = 0.0, jitter_deg: float = 0.0
+                    ) -> torch.Tensor:
         """InfoNCE of the importance critic: the true pose (index 0) against ``negatives`` prior samples.
 
         The negatives are decoded without gradients and the features come detached, so this loss trains the
@@ -446,7 +417,6 @@ class CVAEPosePosterior(PosePosterior):
         the jitter: every candidate, true or decoded, is moved by Gaussian noise of ``jitter_t`` (normalised
         units, per axis) and ``jitter_deg`` (rotation vector, per axis), so the critic compares poses at that
         resolution instead of telling an exact ground truth (zero tilt, exact height) from a decoded one.
-        ``images`` (B, 3, S, S) in [0, 1] are needed by a critic with its own CNN (``critic_context``).
         """
         with torch.no_grad():
             z = torch.randn(feats_BF.shape[0], negatives, self.config.latent_dim, device=feats_BF.device,
@@ -459,7 +429,7 @@ class CVAEPosePosterior(PosePosterior):
             if jitter_deg > 0:
                 w = math.radians(jitter_deg) * torch.randn(t_all.shape, device=t_all.device, generator=generator)
                 R_all = R_all @ torch.linalg.matrix_exp(skew(w))
-        logits = self.critic_logits(self.critic_context(feats_BF, images), R_all, t_all)
+        logits = self.critic_logits(self.critic_context(feats_BF), R_all, t_all)
         return -torch.log_softmax(logits, dim=1)[:, 0].mean()
 
 from . import baselines as _baselines  # noqa: E402,F401  (registers apr, mdn, wta; imports from this module)

@@ -121,15 +121,13 @@ def systematic_indices(weights_BK: torch.Tensor, n: int, generator: torch.Genera
 
 
 def importance_resample(model: PosePosterior, feats_BF: torch.Tensor, R_BK33: torch.Tensor, t_n_BK3: torch.Tensor,
-                        n: int, generator: torch.Generator | None = None, images: torch.Tensor | None = None
-                        ) -> tuple[torch.Tensor, torch.Tensor]:
+                        n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """n of the K proposals per image, drawn in proportion to exp(critic logit) (sampling-importance-resampling).
-    ``images``: the prepared batch, for a critic with its own CNN (``CVAEPosePosterior.critic_context``).
 
     See ``CVAEPosePosterior.critic_logits``: the weights exp(s) estimate p(y | x) / q(y | x) for proposals drawn
     from the CVAE's prior, so the resampled set approximates the true posterior as K / n grows.
     """
-    logits = model.critic_logits(model.critic_context(feats_BF, images), R_BK33, t_n_BK3)
+    logits = model.critic_logits(model.critic_context(feats_BF), R_BK33, t_n_BK3)
     weights = torch.softmax(logits.double(), dim=1)  # float64: the cumulative sum of K weights stays exact
     idx = systematic_indices(weights, n, generator)
     rows = torch.arange(idx.shape[0], device=idx.device)[:, None]
@@ -162,7 +160,7 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
     if refine_steps:
         R, t_n = model.refine(feats.float(), R, t_n, int(refine_steps), refine_temperature, generator)
     if importance_factor > 1:
-        R, t_n = importance_resample(model, feats.float(), R, t_n, n, generator, images=x)
+        R, t_n = importance_resample(model, feats.float(), R, t_n, n, generator)
     return R, model.denormalize_t(t_n)
 
 

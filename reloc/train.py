@@ -37,7 +37,7 @@ from .model import PosePosterior, build_model
 from .resnet import load_torchvision_weights
 
 BF16_RECALL_TOLERANCE = 0.01
-SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4, "critic": 5}
+SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4, "critic": 5, "critic_pool": 6}
 
 
 @dataclass
@@ -208,10 +208,14 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
                disable=not (progress and ctx.is_main), dynamic_ncols=True)
     postfix: dict[str, str] = {}
     try:
+        pool = None
         for it in range(start, total):
             if it >= train_cfg.iters:  # the critic stage
-                row = critic_step(model, source.next_batch(), optimizer, train_cfg, it - train_cfg.iters,
-                                  gens["critic"], device, ctx)
+                if pool is None and train_cfg.critic_pool:  # made again, identically, when a run resumes here
+                    pool = CriticPool(model, data, model_cfg, train_cfg, device, ctx)
+                batch = pool.batch(train_cfg.batch_size, gens["critic"]) if pool else source.next_batch()
+                row = critic_step(model, batch, optimizer, train_cfg, it - train_cfg.iters, gens["critic"],
+                                  device, ctx)
                 done = it + 1
                 if done % train_cfg.log_every == 0 or done == total:
                     history["loss"].append({"iter": done, **row})
@@ -268,6 +272,49 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     return TrainResult(model, out, history, precision, ctx.is_main)
 
 
+@dataclass
+class PooledBatch:
+    """A batch of the critic pool: the views' features, already computed."""
+
+    features: torch.Tensor
+    R_B33: torch.Tensor
+    t_B3: torch.Tensor
+
+
+class CriticPool:
+    """``train_cfg.critic_pool`` training views for the critic stage, rendered or decoded once, with the frozen
+    CVAE's eval-mode features. Its own stream and seed (``SOURCES["critic_pool"]``, per rank), so a run that
+    resumes in the critic stage makes the same pool again. The images are not kept: features of 20 000 views take
+    41 MB at 512 floats each."""
+
+    CHUNK = 256
+
+    def __init__(self, model: PosePosterior, data: list[str], model_cfg: ModelConfig, train_cfg: TrainConfig,
+                 device: torch.device, ctx: DistContext):
+        stream, _ = make_stream(data, model_cfg, self.CHUNK, seed=derived_seed(train_cfg.seed, ctx.rank, "critic_pool"),
+                                rank=ctx.rank, world_size=ctx.world_size,
+                                ambiguous_fraction=train_cfg.ambiguous_fraction,
+                                fragment_fraction=train_cfg.fragment_fraction)
+        feats, R, t = [], [], []
+        model.eval()
+        with torch.no_grad():
+            for start in range(0, train_cfg.critic_pool, self.CHUNK):
+                b = stream.next_batch()
+                b_n = min(self.CHUNK, train_cfg.critic_pool - start)
+                x = to_float(b.images[:b_n], device).contiguous(memory_format=torch.channels_last)
+                feats.append(model.features(x).float())
+                R.append(b.R_B33[:b_n].to(device))
+                t.append(b.t_B3[:b_n].to(device))
+        self.features, self.R_N33, self.t_N3 = torch.cat(feats), torch.cat(R), torch.cat(t)
+
+    def __len__(self) -> int:
+        return len(self.features)
+
+    def batch(self, size: int, generator: torch.Generator) -> PooledBatch:
+        idx = torch.randint(len(self), (size,), generator=generator, device=generator.device).to(self.features.device)
+        return PooledBatch(self.features[idx], self.R_N33[idx], self.t_N3[idx])
+
+
 def critic_step(model: PosePosterior, batch, optimizer: torch.optim.Optimizer, train_cfg: TrainConfig,
                 stage_step: int, generator: torch.Generator, device: torch.device, ctx: DistContext) -> dict:
     """One step of the critic stage (``TrainConfig.critic_iters``): the critic's loss against the frozen CVAE.
@@ -280,12 +327,15 @@ def critic_step(model: PosePosterior, batch, optimizer: torch.optim.Optimizer, t
     model.eval()
     for group in optimizer.param_groups:
         group["lr"] = train_cfg.critic_lr_at(stage_step)
-    x = to_float(batch.images, device).contiguous(memory_format=torch.channels_last)
-    with torch.no_grad():
-        feats = model.features(x)
+    if isinstance(batch, PooledBatch):
+        feats = batch.features
+    else:
+        x = to_float(batch.images, device).contiguous(memory_format=torch.channels_last)
+        with torch.no_grad():
+            feats = model.features(x)
     loss = model.critic_loss(feats, batch.R_B33.to(device), model.normalize_t(batch.t_B3.to(device)),
                              train_cfg.critic_negatives, generator, train_cfg.critic_jitter_t,
-                             train_cfg.critic_jitter_deg, images=x)
+                             train_cfg.critic_jitter_deg)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if ctx.world_size > 1:

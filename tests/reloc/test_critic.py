@@ -86,25 +86,8 @@ def test_importance_factor_is_checked():
         TrainConfig(critic_negatives=0).validate()
 
 
-def test_a_critic_with_its_own_cnn_needs_the_images_and_trains_only_itself():
-    model = tiny_model(critic_depth=2, critic_cnn_width=2).eval()
-    images = torch.rand(3, 3, 16, 16)
-    feats = model.features(images).detach()
-    with pytest.raises(InputError, match="pass the images"):
-        model.critic_context(feats)
-    assert model.critic_context(feats, images).shape == (3, 2 * model.config.embed_dim)
-    model.zero_grad()
-    model.critic_loss(feats, random_rotations(3), torch.randn(3, 3), 7, images=images).backward()
-    grads = {name for name, p in model.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
-    assert any(name.startswith("critic_cnn") for name in grads) and all(name.startswith("critic") for name in grads)
-    _, t = sample(model, images, 10, generator=torch.Generator().manual_seed(0), importance_factor=3)
-    assert t.shape == (3, 10, 3)
-    with pytest.raises(InputError, match="critic_cnn_width"):
-        ModelConfig(critic_cnn_width=4).validate()  # a CNN without a critic
-
-
 def test_the_critic_stage_trains_the_critic_alone(tmp_path):
-    model_cfg = ModelConfig(**{**TINY.__dict__, "critic_depth": 2, "critic_cnn_width": 2})
+    model_cfg = ModelConfig(**{**TINY.__dict__, "critic_depth": 2})
     plain = train([COLORS], tmp_path / "plain.pt", TINY, tiny_train_cfg(iters=4), device="cpu")
     cfg = TrainConfig(**{**tiny_train_cfg(iters=4).__dict__, "critic_weight": 0.0, "critic_iters": 4,
                          "critic_negatives": 5, "ckpt_every": 2})
@@ -121,10 +104,11 @@ def test_the_critic_stage_trains_the_critic_alone(tmp_path):
         train([COLORS], tmp_path / "bad.pt", TINY, cfg, device="cpu")
 
 
-def test_an_interrupted_critic_stage_resumes_exactly(tmp_path, monkeypatch):
+@pytest.mark.parametrize("pool", [0, 10])
+def test_an_interrupted_critic_stage_resumes_exactly(tmp_path, monkeypatch, pool):
     model_cfg = ModelConfig(**{**TINY.__dict__, "critic_depth": 2})
     cfg = TrainConfig(**{**tiny_train_cfg(iters=3).__dict__, "critic_iters": 4, "critic_negatives": 5,
-                         "ckpt_every": 2})
+                         "ckpt_every": 2, "critic_pool": pool})
     whole = train([COLORS], tmp_path / "whole.pt", model_cfg, cfg, device="cpu")
     steps, real_step = [], train_module.critic_step
 
