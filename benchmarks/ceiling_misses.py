@@ -11,7 +11,9 @@ landmark there. Each sample of such a view is put in one of three bins (within 0
 Also prints the share of samples the least-visited true mode gets (coverage wants >= 0.25 / K), and, by kind
 of view, what the encoder q(z | x, y) puts into z for the true pose (KL to the prior, nats) and how far the
 decoder's reconstruction f(z, x), z ~ q(z | x, y), lands from it: a model that cannot reconstruct a kind of view
-from its own encoder has not learned to read it, whatever the prior samples do.
+from its own encoder has not learned to read it, whatever the prior samples do. For a model with an importance
+critic, last, per true mode: its share of the prior draws and after resampling, and the critic's weight at the
+exact mode against its weight at the draws that land on it (``critic_at_modes``).
 """
 
 from __future__ import annotations
@@ -48,7 +50,47 @@ def main() -> int:
           f" (coverage counts a mode from 0.25)")
     if model.method == "cvae":
         reconstruction(model, scene, all_frames)
+        if model.critic is not None:
+            critic_at_modes(model, frames, max(args.importance_factor, 8) * args.samples)
     return 0
+
+
+@torch.no_grad()
+def critic_at_modes(model, frames, proposals: int) -> None:
+    """Per true mode of the views without a landmark: its share of ``proposals`` prior draws, its share after
+    importance resampling (the critic's normalised weights), and the critic's log-weight at the exact mode and
+    at the draws that land on it (within 0.3 m / 20 deg), both relative to the draws' mean weight. A mode the
+    critic scores high at its exact pose but low at the draws near it is missed because the critic is sharper
+    than the CVAE's aim (the ninth session's finding, which widened the critic's jitter)."""
+    generator = torch.Generator().manual_seed(0)
+    rows = []
+    for f in frames:
+        feats = image_features(model, to_float(images_to_batch([f.image], model.config), "cpu"))
+        z = torch.randn(1, proposals, model.config.latent_dim, generator=generator)
+        R, t_n = model.decode(feats, z)
+        context = model.critic_context(feats)
+        s = model.critic_logits(context, R, t_n)[0].double()
+        log_mean = torch.logsumexp(s, 0) - np.log(proposals)
+        w = torch.softmax(s, 0).numpy()
+        modes = f.true_modes_N44
+        t_modes = model.normalize_t(torch.tensor(modes[:, :3, 3], dtype=torch.float32))
+        s_modes = model.critic_logits(context, torch.tensor(modes[:, :3, :3], dtype=torch.float32)[None],
+                                      t_modes[None])[0].double() - log_mean
+        idx, on = nearest_pose(R[0].numpy(), model.denormalize_t(t_n)[0].numpy(), modes)
+        k = len(modes)
+        for m in range(k):
+            near = on & (idx == m)
+            rows.append((near.mean() * k, w[near].sum() * k, float(s_modes[m]),
+                         float((s[torch.from_numpy(near)] - log_mean).mean()) if near.any() else np.nan))
+    r = np.array(rows)
+    low = r[:, 1] < 0.25
+    print(f"critic on {proposals} prior draws per view, {len(r)} true modes (shares x K; coverage counts from 0.25)")
+    print(f"{'modes':<34} {'n':>4} {'draws share':>12} {'resampled':>10} {'log w at mode':>14} {'at draws on it':>15}")
+    for name, m in (("covered after resampling", ~low), ("under 0.25 after resampling", low)):
+        if m.any():
+            q = r[m]
+            print(f"{name:<34} {m.sum():>4} {np.median(q[:, 0]):>12.3f} {np.median(q[:, 1]):>10.3f} "
+                  f"{np.median(q[:, 2]):>14.2f} {np.nanmedian(q[:, 3]):>15.2f}")
 
 
 @torch.no_grad()
