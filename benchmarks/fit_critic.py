@@ -32,7 +32,7 @@ def main() -> int:
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--iters", type=int, default=8000)
-    ap.add_argument("--pool", type=int, default=20000, help="views in the critic's pool (0: fresh every step)")
+    ap.add_argument("--pool", type=int, default=20000, help="views in the critic's pool (train.critic_pool)")
     ap.add_argument("--depth", type=int, default=3)
     ap.add_argument("--fresh", action="store_true", help="do not start from the checkpoint's own critic")
     ap.add_argument("--lr", type=float, default=1e-3)

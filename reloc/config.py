@@ -204,17 +204,19 @@ class TrainConfig:
         """Learning rate of iteration ``step`` (0-based) under ``lr_schedule``."""
         factor = 1.0
         if self.lr_schedule == "cosine":
-            progress = min(1.0, step / max(1, self.iters))
-            factor = self.lr_min_ratio + (1.0 - self.lr_min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+            factor = self.cosine_factor(step, self.iters)
         if step < self.lr_warmup_iters:
             factor *= (step + 1) / self.lr_warmup_iters
         return self.lr * factor
 
     def critic_lr_at(self, stage_step: int) -> float:
         """Learning rate of step ``stage_step`` (0-based) of the critic stage (``critic_iters``): cosine decay."""
-        progress = min(1.0, stage_step / max(1, self.critic_iters))
-        return self.critic_lr * (self.lr_min_ratio
-                                 + (1.0 - self.lr_min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress)))
+        return self.critic_lr * self.cosine_factor(stage_step, self.critic_iters)
+
+    def cosine_factor(self, step: int, length: int) -> float:
+        """min_ratio + (1 - min_ratio) * (1 + cos(pi * step / length)) / 2: from 1 down to ``lr_min_ratio``."""
+        progress = min(1.0, step / max(1, length))
+        return self.lr_min_ratio + (1.0 - self.lr_min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
     def validate(self, where: str = "train config") -> None:
         for name in ("iters", "batch_size", "latent_samples", "val_size", "val_samples", "ckpt_every",
@@ -239,9 +241,10 @@ class TrainConfig:
                 raise InputError(f"{where} [{name}]: expected >= 0, got {getattr(self, name)!r}")
         if self.critic_pool < 0:
             raise InputError(f"{where} [critic_pool]: expected a whole number >= 0, got {self.critic_pool!r}")
-        if self.critic_iters < 0 or not self.critic_lr > 0:
-            raise InputError(f"{where} [critic_iters, critic_lr]: expected a whole number >= 0 and a positive "
-                             f"rate, got {self.critic_iters!r}, {self.critic_lr!r}")
+        if self.critic_iters < 0:
+            raise InputError(f"{where} [critic_iters]: expected a whole number >= 0, got {self.critic_iters!r}")
+        if not self.critic_lr > 0:
+            raise InputError(f"{where} [critic_lr]: expected a positive number, got {self.critic_lr!r}")
         if self.critic_negatives < 1:
             raise InputError(f"{where} [critic_negatives]: expected a positive integer, got {self.critic_negatives!r}")
         if not self.prior_wta_weight >= 0:

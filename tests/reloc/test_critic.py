@@ -84,6 +84,16 @@ def test_importance_factor_is_checked():
         ModelConfig(critic_depth=-1).validate()
     with pytest.raises(InputError, match="critic_negatives"):
         TrainConfig(critic_negatives=0).validate()
+    for field, bad in (("critic_iters", -1), ("critic_lr", 0.0), ("critic_pool", -1)):
+        with pytest.raises(InputError, match=rf"\[{field}\]"):
+            TrainConfig(**{field: bad}).validate()
+
+
+def test_the_critic_stage_decays_its_own_learning_rate():
+    cfg = TrainConfig(lr=0.5, critic_lr=2e-3, critic_iters=100, lr_min_ratio=0.1)
+    assert cfg.critic_lr_at(0) == pytest.approx(2e-3)
+    assert cfg.critic_lr_at(50) == pytest.approx(2e-3 * 0.55)
+    assert cfg.critic_lr_at(100) == pytest.approx(2e-4)
 
 
 def test_the_critic_stage_trains_the_critic_alone(tmp_path):
