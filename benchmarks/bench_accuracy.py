@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 
 from reloc.checkpoint import configs_from, load_checkpoint, read_checkpoint
-from reloc.config import PRESETS, load_yaml, preset, to_dict
+from reloc.config import load_recipe, load_yaml, recipe_names, to_dict
 from reloc.data import open_eval_data
 from reloc.device import resolve_device
 from reloc.evaluate import evaluate
@@ -105,7 +105,7 @@ def main() -> int:
     budget = parser.add_mutually_exclusive_group(required=True)
     budget.add_argument("--iters", type=int, help="training iterations of every run")
     budget.add_argument("--minutes", type=float, help="training minutes per run (of the slowest pair)")
-    parser.add_argument("--preset", choices=PRESETS, default="cpu")
+    parser.add_argument("--preset", choices=recipe_names(), default="cpu")
     parser.add_argument("--config", type=Path, help="YAML with 'model:' / 'train:' overrides on the preset")
     parser.add_argument("--scenes", nargs="+", default=["ceiling", "colors"], choices=sorted(GAMMA))
     parser.add_argument("--methods", nargs="+", default=["apr", "mdn", "wta", "cvae"])
@@ -121,9 +121,10 @@ def main() -> int:
     if unknown:
         parser.error(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(sorted(METHODS))}")
     torch.set_num_threads(args.threads)
-    model_cfg, train_cfg = preset(args.preset)
+    recipe = load_recipe(args.preset)
+    model_cfg, train_cfg, sample_cfg = recipe.model, recipe.train, recipe.sample
     if args.config:
-        model_cfg, train_cfg = load_yaml(args.config, model_cfg, train_cfg)
+        model_cfg, train_cfg, sample_cfg = load_yaml(args.config, model_cfg, train_cfg, sample_cfg)
     train_cfg = dataclasses.replace(train_cfg, seed=args.seed, val_every=0)
     args.out.mkdir(parents=True, exist_ok=True)
     specs = {s: f"synthetic:{s}" for s in args.scenes}

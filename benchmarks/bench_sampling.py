@@ -18,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from reloc.config import ModelConfig, preset
+from reloc.config import ModelConfig, load_recipe
 from reloc.device import bf16_is_fast
 from reloc.model import PoseNormalization, build_model
 from reloc.sampling import prepare_images, sample_tensors
@@ -49,7 +49,7 @@ def main() -> None:
     norm = PoseNormalization((0.0, 0.0, 0.0), 1.0)
     generator = torch.Generator().manual_seed(0)
     for size in (128, 224):
-        for head, kw in (("paper", {}), ("cpu preset", dict(preset("cpu")[0].__dict__))):
+        for head, kw in (("paper", {}), ("cpu preset", dict(load_recipe("cpu").model.__dict__))):
             cfg = replace(ModelConfig(**kw), image_size=size, resize_size=size)
             torch.manual_seed(0)
             model = build_model("cvae", cfg, norm).eval()

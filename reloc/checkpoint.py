@@ -1,7 +1,8 @@
 """Checkpoints: everything needed to rebuild a model (and to resume its training) from the file alone.
 
 A checkpoint is a ``torch.save`` dict: ``format``, ``format_version``, ``method``, ``model_config``,
-``train_config``, ``normalization`` (plain numbers), ``model_state``, and for resuming ``optimizer_state``,
+``train_config``, ``sample_config`` (how it samples by default), ``normalization`` (plain numbers),
+``model_state``, and for resuming ``optimizer_state``,
 ``iteration``, ``rng`` (every generator's state), ``history`` (logged losses and validation recalls);
 plus ``inference_precision`` (the bf16 decision, see reloc.sampling) and ``data`` (the training specs).
 It is written atomically, with the configuration also as YAML beside it (``CKPT.yaml``).
@@ -17,7 +18,7 @@ import yaml
 
 from sequences.atomic import atomic_output
 
-from .config import ModelConfig, TrainConfig, from_dict, to_dict
+from .config import ModelConfig, SampleConfig, TrainConfig, from_dict, to_dict
 from .errors import CheckpointError, RelocError
 from .model import METHODS, PoseNormalization, PosePosterior, build_model
 
@@ -30,7 +31,8 @@ def yaml_path(path: str | Path) -> Path:
     return path.with_name(path.name + ".yaml")
 
 
-def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConfig, *, iteration: int,
+def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConfig,
+                    sample_cfg: SampleConfig | None = None, *, iteration: int,
                     optimizer: torch.optim.Optimizer | None = None, rng: dict | None = None,
                     history: dict | None = None, data: list[str] | None = None,
                     inference_precision: str = "fp32") -> Path:
@@ -42,6 +44,7 @@ def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConf
         "method": model.method,
         "model_config": to_dict(model.config),
         "train_config": to_dict(train_cfg),
+        "sample_config": to_dict(sample_cfg or SampleConfig()),
         "normalization": model.normalization.to_dict(),
         "inference_precision": inference_precision,
         "iteration": int(iteration),
@@ -92,6 +95,16 @@ def configs_from(ckpt: dict, path: str | Path) -> tuple[ModelConfig, TrainConfig
     return model_cfg, train_cfg, PoseNormalization.from_dict(ckpt["normalization"], f"{path} [normalization]")
 
 
+def sample_config_from(ckpt: dict, path: str | Path) -> SampleConfig:
+    """The checkpoint's sampling defaults (plain sampling where it stores none)."""
+    try:
+        cfg = from_dict(SampleConfig, ckpt.get("sample_config") or {}, f"{path} [sample_config]")
+        cfg.validate(f"{path} [sample_config]")
+    except RelocError as exc:
+        raise CheckpointError(f"incompatible config: {exc}") from exc
+    return cfg
+
+
 def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
     model_cfg, train_cfg, normalization = configs_from(ckpt, path)
     model = build_model(ckpt["method"], model_cfg, normalization)
@@ -103,6 +116,7 @@ def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
             from exc
     model.inference_precision = ckpt.get("inference_precision", "fp32")
     model.data_specs = list(ckpt.get("data", []))  # what it was trained on (e.g. a synthetic scene's spec)
+    model.sample_config = sample_config_from(ckpt, path)
     model.train_config = train_cfg  # its d_pose weights score poses in its own likelihood (reloc.sampling)
     return model
 

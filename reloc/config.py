@@ -28,7 +28,6 @@ import yaml
 
 from .errors import InputError
 
-PRESETS = ("paper", "cpu")
 TRANSLATION_HEADS = ("world", "world+camera")  # ModelConfig.translation_head
 PRECISIONS = ("fp32", "bf16", "auto")  # inference precision of the backbone, see reloc.sampling
 # T of the CVAE's own pose likelihood exp(-d_pose / T) (reloc.sampling.pose_log_likelihood; --measurement cvae)
@@ -267,24 +266,76 @@ class TrainConfig:
             raise InputError(f"{where} [val_gamma]: expected a fraction in (0, 1], got {self.val_gamma!r}")
 
 
-def preset(name: str) -> tuple[ModelConfig, TrainConfig]:
-    if name == "paper":
-        return ModelConfig(), TrainConfig()
-    if name == "cpu":
-        # base_width 16 and batch 32: 253 images/s against 65 for base_width 64 / batch 16 (measured on 2
-        # cores); at a fixed time budget the number of images seen mattered more than the width.
-        model = ModelConfig(backbone="resnet10", base_width=16, pooling="flatten", coord_channels=True,
-                            image_size=128, resize_size=128)
-        # 128-px synthetic renders have exact geometry; a random crop would shift the image by pixels that
-        # map to centimetres of pose, so the CPU preset keeps the full frame.
-        # A short KL warm-up from the start: with the paper's (beta = 0 for the first 1000 steps) the encoder
-        # learns to pass the whole pose through z and the decoder ignores the image; at a 30-minute budget the
-        # image path then never catches up (measured: samples independent of the image after 3200 steps,
-        # validation recall 0.00).
-        train = TrainConfig(lr=3e-4, latent_samples=64, augment=AugmentConfig(random_crop=False),
-                            backbone_precision="auto", beta_warmup_start=0, beta_warmup_iters=500, batch_size=32)
-        return model, train
-    raise InputError(f"--preset {name!r}: expected one of {', '.join(PRESETS)}")
+@dataclass(frozen=True)
+class SampleConfig:
+    """How a trained model is sampled by default; stored in its checkpoint, overridden by command-line flags."""
+
+    # K > 1: draw K x n prior samples and keep n by resampling with the importance critic (reloc.sampling);
+    # needs ModelConfig.critic_depth > 0. 1: the paper's plain prior sampling.
+    importance_factor: int = 1
+
+    def validate(self, where: str = "sample config") -> None:
+        if self.importance_factor < 1:
+            raise InputError(f"{where} [importance_factor]: expected a positive integer, got "
+                             f"{self.importance_factor!r}")
+
+
+RECIPE_DIR = Path(__file__).parent / "recipes"
+RECIPE_META = ("description", "hardware", "expected")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A named, complete training recipe shipped with the package (``reloc/recipes/NAME.yaml``)."""
+
+    name: str
+    description: str
+    hardware: str
+    expected: str
+    model: ModelConfig
+    train: TrainConfig
+    sample: SampleConfig
+
+
+def recipe_names() -> list[str]:
+    return sorted(p.stem for p in RECIPE_DIR.glob("*.yaml"))
+
+
+def load_recipe(name: str) -> Recipe:
+    """The recipe ``name``; a ``base:`` key applies its overrides on top of another recipe."""
+    path = RECIPE_DIR / f"{name}.yaml"
+    if not path.is_file():
+        raise InputError(f"--preset {name!r}: expected one of {', '.join(recipe_names())}")
+    data = _read_yaml(path, "recipe")
+    known = {"base", "model", "train", "sample", *RECIPE_META}
+    if not isinstance(data, dict) or set(data) - known:
+        raise InputError(f"{path}: expected keys among {', '.join(sorted(known))}")
+    if "base" in data:
+        base = load_recipe(data["base"])
+        model, train, sample = base.model, base.train, base.sample
+    else:
+        model, train, sample = ModelConfig(), TrainConfig(), SampleConfig()
+    model, train, sample = apply_overrides(data, model, train, sample, str(path))
+    return Recipe(name, *(str(data.get(k, "")) for k in RECIPE_META), model, train, sample)
+
+
+def default_recipe(device) -> tuple[str, str]:
+    """The recipe for ``device`` and why, in a few words: ``paper`` on a GPU, ``cpu`` on a CPU."""
+    if device.type == "cuda":
+        return "paper", "a CUDA device runs the paper's ResNet-18 at 224x224 in reasonable time"
+    return "cpu", "no GPU: the paper's recipe would take many hours on a CPU"
+
+
+def apply_overrides(data: dict, model: ModelConfig, train: TrainConfig, sample: SampleConfig, where: str
+                    ) -> tuple[ModelConfig, TrainConfig, SampleConfig]:
+    """Sections ``model``, ``train`` and ``sample`` of ``data`` applied field by field, then validated."""
+    model = from_dict(ModelConfig, data.get("model") or {}, f"{where}: model", model)
+    train = from_dict(TrainConfig, data.get("train") or {}, f"{where}: train", train)
+    sample = from_dict(SampleConfig, data.get("sample") or {}, f"{where}: sample", sample)
+    model.validate(f"{where}: model")
+    train.validate(f"{where}: train")
+    sample.validate(f"{where}: sample")
+    return model, train, sample
 
 
 # --- dict / YAML round trip -------------------------------------------------------------------------------
@@ -345,18 +396,16 @@ def _read_yaml(path: Path, what: str):
         raise InputError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
 
 
-def load_yaml(path: str | Path, model: ModelConfig, train: TrainConfig) -> tuple[ModelConfig, TrainConfig]:
-    """Apply the overrides in ``path`` (sections ``model`` and ``train``) on top of the given configs."""
+def load_yaml(path: str | Path, model: ModelConfig, train: TrainConfig, sample: SampleConfig
+              ) -> tuple[ModelConfig, TrainConfig, SampleConfig]:
+    """Apply the overrides in ``path`` (sections ``model``, ``train``, ``sample``) on top of the given configs."""
     path = Path(path)
     data = _read_yaml(path, "config")
-    if not isinstance(data, dict) or set(data) - {"model", "train"}:
-        extra = sorted(set(data) - {"model", "train"}) if isinstance(data, dict) else [type(data).__name__]
-        raise InputError(f"{path}: expected top-level sections 'model' and/or 'train', got {extra}")
-    model = from_dict(ModelConfig, data.get("model") or {}, f"{path}: model", model)
-    train = from_dict(TrainConfig, data.get("train") or {}, f"{path}: train", train)
-    model.validate(f"{path}: model")
-    train.validate(f"{path}: train")
-    return model, train
+    sections = {"model", "train", "sample"}
+    if not isinstance(data, dict) or set(data) - sections:
+        extra = sorted(set(data) - sections) if isinstance(data, dict) else [type(data).__name__]
+        raise InputError(f"{path}: expected top-level sections 'model', 'train' and/or 'sample', got {extra}")
+    return apply_overrides(data, model, train, sample, str(path))
 
 
 def load_filter_yaml(path: str | Path, base=None):

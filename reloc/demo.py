@@ -14,7 +14,7 @@ from pathlib import Path
 
 from filter import FilterConfig
 
-from .config import ModelConfig, TrainConfig, preset
+from .config import ModelConfig, TrainConfig, load_recipe
 from .pipeline import LocalizeConfig
 
 
@@ -39,7 +39,8 @@ class DemoConfig:
         return f"synthetic:{self.scene}?layout_seed={self.layout_seed}"
 
     def model_and_train(self) -> tuple[ModelConfig, TrainConfig]:
-        model, train = preset("cpu")
+        recipe = load_recipe("cpu")
+        model, train = recipe.model, recipe.train
         # lr 1e-3 instead of the preset's 3e-4: at this 5-minute budget it took held-out recall@0.3m/20deg from
         # 0.00 to 0.36 (one run each, README); the 30-minute run keeps the preset's rate.
         train = replace(train, iters=self.train_iters, lr=1e-3, val_every=0, ckpt_every=500, seed=self.seed)

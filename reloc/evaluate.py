@@ -51,10 +51,19 @@ def _batches(frames: Iterable[Frame], size: int):
         yield batch
 
 
+DEFAULT_GAMMA = 0.1
+
+
+def protocol_gamma(frames) -> float:
+    """The recall's gamma a data set's protocol uses: its synthetic scene's own (ceiling 0.05), else 0.1."""
+    return getattr(getattr(frames, "scene", None), "recall_gamma", DEFAULT_GAMMA)
+
+
 def evaluate(model: PosePosterior, frames: Iterable[Frame], *, n: int = 1000, gamma: float = 0.1,
              batch_size: int = 16, precision: str = "fp32", seed: int = 0, progress: bool = False,
              total: int | None = None, refine_steps: int = 0,
-             refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int = 1) -> EvalResult:
+             refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int | None = None
+             ) -> EvalResult:
     """Draw ``n`` samples per frame and score them against the frame's ground truth (and true modes)."""
     if not 0 < gamma <= 1:
         raise InputError(f"gamma must be a fraction in (0, 1], got {gamma}")

@@ -38,7 +38,8 @@ class LocalizeConfig:
     n_samples: int = 1000  # M: posterior samples drawn per frame (measurement and proposal)
     refine_steps: int = 0  # rounds of the CVAE latent chain after the prior draws (reloc.sampling; 0 = paper)
     refine_temperature: float = DEFAULT_REFINE_TEMPERATURE
-    importance_factor: int = 1  # > 1: resample that many times the samples with the importance critic (reloc.sampling)
+    # > 1: resample that many times the samples with the importance critic (reloc.sampling); None: the checkpoint's
+    importance_factor: int | None = None
     # How the particles are weighted: "kde" (a kernel density estimate of the frame's samples, filter/) or
     # "cvae" (the CVAE's own likelihood of each particle's pose, importance sampling with q(z|y); the samples
     # still seed and re-inject particles). See reloc.sampling.pose_log_likelihood.
@@ -79,8 +80,9 @@ class SampleSource:
 
     def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = True,
                  refine_steps: int = 0, refine_temperature: float = DEFAULT_REFINE_TEMPERATURE,
-                 importance_factor: int = 1):
-        from .sampling import check_importance, check_refine  # torch-heavy; imported here: the filter path stays light
+                 importance_factor: int | None = None):
+        # torch-heavy; imported here: the filter path stays light
+        from .sampling import check_refine, importance_factor_for
 
         self.model = model
         self.n = n
@@ -88,8 +90,7 @@ class SampleSource:
         self.refine_steps = refine_steps
         self.refine_temperature = refine_temperature
         check_refine(self.refine_steps, self.refine_temperature)
-        self.importance_factor = importance_factor
-        check_importance(importance_factor, model)
+        self.importance_factor = importance_factor_for(model, importance_factor)  # None: the checkpoint's
         device = next(model.parameters()).device
         self.generator = torch.Generator(device=device).manual_seed(seed)
         # The likelihood's own generator, so that measurement "cvae" leaves the samples unchanged.

@@ -99,6 +99,15 @@ def check_refine(steps: int, temperature: float) -> None:
         raise InputError(f"--refine-temperature must be >= 0, got {temperature}")
 
 
+def importance_factor_for(model: PosePosterior | None, factor: int | None = None) -> int:
+    """``factor`` checked, or the model's own default (its checkpoint's ``sample_config``) where it is None."""
+    if factor is None:
+        sample_cfg = getattr(model, "sample_config", None)
+        return sample_cfg.importance_factor if sample_cfg is not None else 1
+    check_importance(factor, model)
+    return int(factor)
+
+
 def check_importance(factor: int, model: PosePosterior | None = None) -> None:
     if int(factor) != factor or factor < 1:
         raise InputError(f"--importance-factor must be a whole number >= 1 (1: off), got {factor}")
@@ -138,7 +147,7 @@ def importance_resample(model: PosePosterior, feats_BF: torch.Tensor, R_BK33: to
 def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: str = "fp32",
                    generator: torch.Generator | None = None, refine_steps: int = 0,
                    refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, features: torch.Tensor | None = None,
-                   importance_factor: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+                   importance_factor: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Prepared batch (B, 3, S, S) -> R_BN33, t_BN3 (world units) as float32 tensors on the model's device.
 
     ``features``: the batch's :func:`image_features`, when the caller has them already.
@@ -148,13 +157,14 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
 
     ``importance_factor`` K > 1 (a checkpoint with an importance critic) draws K * n samples that way and keeps
     n of them by sampling-importance-resampling with the critic's weights (:func:`importance_resample`);
-    1 keeps the n samples as drawn. Kept samples may repeat. The critic learned its weights for prior samples;
+    1 keeps the n samples as drawn; None takes the model's default (its checkpoint's ``sample_config``). Kept
+    samples may repeat. The critic learned its weights for prior samples;
     after ``refine_steps`` the proposals follow another distribution, so the two together are a heuristic.
     """
     if n < 1:
         raise InputError(f"number of samples must be positive, got {n}")
     check_refine(refine_steps, refine_temperature)
-    check_importance(importance_factor, model)
+    importance_factor = importance_factor_for(model, importance_factor)
     feats = image_features(model, x, precision=precision) if features is None else features
     R, t_n = model.sample_from_features(feats, n * int(importance_factor), generator)
     if refine_steps:
@@ -202,7 +212,7 @@ def pose_log_likelihood(model: PosePosterior, feats_1F: torch.Tensor, R_N33: np.
 
 def sample(model: PosePosterior, images, n: int = 1000, *, precision: str = "fp32",
            generator: torch.Generator | None = None, refine_steps: int = 0,
-           refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int = 1):
+           refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int | None = None):
     """n posterior samples of T_world_cam for each image.
 
     ``images``: one uint8 (H, W, 3) RGB image, a list or (B, H, W, 3) array of them, or a prepared float

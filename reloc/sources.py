@@ -35,7 +35,7 @@ def open_localize_sequence(spec: str):
 
 def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "auto", precision: str = "fp32",
                        model=None, refine_steps: int = 0,
-                       refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int = 1):
+                       refine_temperature: float = DEFAULT_REFINE_TEMPERATURE, importance_factor: int | None = None):
     """``oracle`` (a synthetic sequence's exact posterior) or a checkpoint's model, as a SampleSource.
 
     Pass ``model`` to reuse one already loaded from that checkpoint.
@@ -45,7 +45,7 @@ def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "aut
     if checkpoint == "oracle":
         if refine_steps:
             raise InputError("--refine-steps needs a cvae checkpoint; the oracle has no latent space")
-        if importance_factor != 1:
+        if importance_factor not in (None, 1):
             raise InputError("--importance-factor needs a checkpoint with an importance critic; the oracle has none")
         return OracleSamples(n, seed=seed), None
     from .checkpoint import load_checkpoint

@@ -26,8 +26,8 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from .checkpoint import configs_from, model_from, read_checkpoint, save_checkpoint
-from .config import ModelConfig, TrainConfig
+from .checkpoint import configs_from, model_from, read_checkpoint, sample_config_from, save_checkpoint
+from .config import ModelConfig, SampleConfig, TrainConfig
 from .data import Prefetcher, augment, is_synthetic, make_stream, open_eval_data, open_scene, to_float
 from .device import bf16_is_fast, resolve_device
 from .errors import InputError
@@ -89,7 +89,8 @@ def _validation_frames(data: list[str], val: str | None, train_cfg: TrainConfig)
 
 
 def train(data: list[str], out: str | Path, model_cfg: ModelConfig | None = None,
-          train_cfg: TrainConfig | None = None, *, method: str = "cvae", iters: int | None = None,
+          train_cfg: TrainConfig | None = None, sample_cfg: SampleConfig | None = None, *,
+          method: str = "cvae", iters: int | None = None,
           val: str | None = None, device: str | torch.device = "auto", resume: bool = False,
           overwrite: bool = False, backbone_weights: str | Path | None = None,
           progress: bool = False) -> TrainResult:
@@ -106,28 +107,33 @@ def train(data: list[str], out: str | Path, model_cfg: ModelConfig | None = None
         device = torch.device("cuda", ctx.local_rank)
         torch.cuda.set_device(device)
     try:
-        return _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, overwrite,
+        return _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, device, resume, overwrite,
                       backbone_weights, progress, ctx)
     finally:
         if ctx.owns_group:
             dist.destroy_process_group()
 
 
-def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, overwrite, backbone_weights,
+def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, device, resume, overwrite, backbone_weights,
            progress, ctx: DistContext) -> TrainResult:
     ckpt = None
     if resume:
         ckpt = read_checkpoint(out)
         model_cfg, train_cfg, _ = configs_from(ckpt, out)
+        sample_cfg = sample_config_from(ckpt, out)
         method = ckpt["method"]
     elif out.exists() and not overwrite:
         raise InputError(f"{out}: already exists; pass --resume to continue it or choose another --out")
     model_cfg = model_cfg or ModelConfig()
     train_cfg = train_cfg or TrainConfig()
+    sample_cfg = sample_cfg or SampleConfig()
     if iters is not None:
         train_cfg = replace(train_cfg, iters=iters)
     model_cfg.validate()
     train_cfg.validate()
+    sample_cfg.validate()
+    if sample_cfg.importance_factor != 1 and not model_cfg.critic_depth:
+        raise InputError("sample config [importance_factor]: importance resampling needs model.critic_depth > 0")
     seed = train_cfg.seed
 
     gens = {name: torch.Generator(device=device if name in ("augment", "latent", "critic") else "cpu")
@@ -195,7 +201,7 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
                 dist.broadcast(buffer, src=0)
         states = rng_states()  # every rank takes part in the gather
         if ctx.is_main:
-            save_checkpoint(out, model, train_cfg, iteration=iteration, optimizer=optimizer, rng=states,
+            save_checkpoint(out, model, train_cfg, sample_cfg, iteration=iteration, optimizer=optimizer, rng=states,
                             history=history, data=list(data), inference_precision=precision)
 
     # Only a model with an importance critic takes (and draws from) the critic's generator.
@@ -268,6 +274,7 @@ def _train(data, out, model_cfg, train_cfg, method, iters, val, device, resume, 
     model.eval()
     model.inference_precision = precision
     model.data_specs = list(data)
+    model.sample_config = sample_cfg
     model.train_config = train_cfg  # as load_checkpoint sets it (reloc.sampling.pose_log_likelihood reads it)
     return TrainResult(model, out, history, precision, ctx.is_main)
 

@@ -18,8 +18,9 @@ def add_sampling_args(p) -> None:
                    "y = f(z, x) after the prior draws (0: the paper's plain sampling)")
     p.add_argument("--refine-temperature", type=float, default=DEFAULT_REFINE_TEMPERATURE,
                    help="scale of q(z|y)'s spread in the chain (1: the chain itself; 0: its mean)")
-    p.add_argument("--importance-factor", type=int, default=1, help="draw this many times the samples and keep "
-                   "the requested number by resampling with the checkpoint's importance critic (1: off)")
+    p.add_argument("--importance-factor", type=int, default=None, help="draw this many times the samples and keep "
+                   "the requested number by resampling with the checkpoint's importance critic (1: off; default: "
+                   "the checkpoint's own sampling setting)")
 
 
 def add_measurement_args(p) -> None:

@@ -16,8 +16,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, metavar="SPEC",
                    help="sequence path or synthetic:NAME?n=200&seed=1000 (random views with true modes)")
     p.add_argument("--json", required=True, type=Path, help="where to write the results")
-    p.add_argument("--gamma", type=float, default=0.1, help="fraction of samples that must be near the truth "
-                   "(0.1; the paper uses 0.05 for the ceiling)")
+    p.add_argument("--gamma", type=float, default=None, help="fraction of samples that must be near the truth "
+                   "(default: the scene's protocol, 0.05 on the synthetic ceiling as in the paper, else 0.1)")
     p.add_argument("--n", type=int, default=1000, help="samples per image")
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
@@ -31,17 +31,20 @@ def run(args) -> int:
     from reloc.checkpoint import load_checkpoint
     from reloc.data import open_eval_data
     from reloc.device import resolve_device
-    from reloc.evaluate import evaluate, format_table, write_json
+    from reloc.evaluate import evaluate, format_table, protocol_gamma, write_json
+    from reloc.sampling import importance_factor_for
 
     model = load_checkpoint(args.checkpoint, resolve_device(args.device))
     frames = open_eval_data(args.data)
-    result = evaluate(model, frames, n=args.n, gamma=args.gamma, batch_size=args.batch_size,
+    gamma = protocol_gamma(frames) if args.gamma is None else args.gamma
+    importance_factor = importance_factor_for(model, args.importance_factor)
+    result = evaluate(model, frames, n=args.n, gamma=gamma, batch_size=args.batch_size,
                       precision=args.precision, seed=args.seed, progress=not args.no_progress, total=len(frames),
                       refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
-                      importance_factor=args.importance_factor)
+                      importance_factor=importance_factor)
     write_json(result, args.json, extra={"sampling": {
         "n": args.n, "precision": args.precision, "seed": args.seed, "refine_steps": args.refine_steps,
-        "refine_temperature": args.refine_temperature, "importance_factor": args.importance_factor}})
+        "refine_temperature": args.refine_temperature, "importance_factor": importance_factor}})
     print(format_table(result))
     print(f"wrote {args.json}")
     return 0

@@ -36,6 +36,7 @@ def run(args) -> int:
 
     from ..experiments import KidnapConfig, format_table, kidnap_experiment
     from ..pipeline import LocalizeConfig, write_json
+    from ..sampling import importance_factor_for
     from ..sources import open_sample_source, scene_overrides_of
     from . import filter_config, measurement_kwargs
 
@@ -48,6 +49,7 @@ def run(args) -> int:
                           refine_temperature=args.refine_temperature, importance_factor=args.importance_factor,
                           filter=filter_config(args),
                           **measurement_kwargs(args))
+    lcfg.importance_factor = importance_factor_for(model, lcfg.importance_factor) if model is not None else 1
     cfg = KidnapConfig(runs=args.runs, frames=args.frames, kidnap_at=args.kidnap_at, first_seed=args.first_seed,
                        localize=lcfg)
 

@@ -50,6 +50,7 @@ def run(args) -> int:
                                     precision=args.precision, refine_steps=cfg.refine_steps,
                                     refine_temperature=cfg.refine_temperature,
                                     importance_factor=cfg.importance_factor)
+    cfg.importance_factor = getattr(samples, "importance_factor", 1)  # the setting used, in the outputs
     recorder = make_recorder_from_args(args, recording_name=seq.name)
     with recorder:
         log_scene(recorder, seq)

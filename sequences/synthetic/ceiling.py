@@ -146,6 +146,7 @@ LANDMARKS = {
 
 class CeilingScene(SyntheticScene):
     name = "ceiling"
+    recall_gamma = 0.05  # the CVAE paper's protocol for its ceiling scene
 
     def __init__(self, config: CeilingConfig | None = None):
         self.config = cfg = config or CeilingConfig()

@@ -118,6 +118,7 @@ class SyntheticScene:
     """
 
     name = "scene"
+    recall_gamma = 0.1  # the evaluation protocol's fraction of samples that must be near the truth
 
     def config_dict(self) -> dict:
         return asdict(self.config)
