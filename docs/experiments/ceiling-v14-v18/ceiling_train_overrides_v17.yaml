@@ -1,0 +1,23 @@
+# v15 with beta 0.8 (archive: ceiling-v14-v18). v15: v14 (v10 view mix + q(z | x, y)) with the world+camera translation head and an importance critic (archive: ceiling-v14-v18;
+# the critic trains on detached features with its own generator: the CVAE trains exactly as without it)
+model:
+  encoder_input: pose+image
+  translation_head: world+camera
+  critic_depth: 3
+  base_width: 16
+train:
+  batch_size: 32
+  lr: 0.001
+  beta: 0.8
+  ambiguous_fraction: 0.15
+  lr_schedule: cosine
+  lr_min_ratio: 0.02
+  lr_warmup_iters: 200
+  val_gamma: 0.05
+  val_every: 3500
+  val_size: 100
+  val_samples: 500
+  ckpt_every: 1000
+  beta_warmup_start: 0
+  beta_warmup_iters: 500
+  schedule_reference_iters: 10500

@@ -1,1 +1,0 @@
-injection_min_top_share: 0.0  # the ambiguity gate off: Augmented MCL injects from every frame (the default before the seventh session)

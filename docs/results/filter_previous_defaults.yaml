@@ -1,3 +1,0 @@
-mode_weight_power: 1.0
-outlier_weight: 0.15
-injection_min_top_share: 0.0  # no ambiguity gate (added in the sixth session, default since the seventh)
