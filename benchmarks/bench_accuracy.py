@@ -3,13 +3,13 @@
     .venv/bin/python benchmarks/bench_accuracy.py --out runs/accuracy [--minutes 25 | --iters 5000]
         [--preset cpu] [--config overrides.yaml] [--scenes ceiling colors] [--methods apr mdn wta cvae]
 
-Every (scene, method) pair is trained with ``reloc.train.train`` from the same preset (model and training
+Every (scene, method) pair is trained with ``reloc.training.train.train`` from the same preset (model and training
 config, batch size, seed) for the same number of iterations: ``--iters``, or with ``--minutes`` as many as the
 slowest pair does in that many minutes (each pair's seconds per iteration are measured first by two short
 runs, 10 and 40 iterations, so that start-up is not counted). On a shared machine the calibration is at the
 mercy of other processes (one such run gave 669 iterations where 2500 fit): prefer ``--iters``. Validation
 during training is off (the budget goes to training). Each model is then evaluated with
-``reloc.evaluate.evaluate`` on the scene's held-out views (``synthetic:NAME?n=200&seed=1000``: poses the
+``reloc.evaluation.evaluate.evaluate`` on the scene's held-out views (``synthetic:NAME?n=200&seed=1000``: poses the
 training stream never draws as such, each with its true modes) with 1000 samples per view, fp32: recall at
 0.1 m/10 deg, 0.2 m/15 deg, 0.3 m/20 deg with gamma = 0.05 on the ceiling (the paper's value for its ceiling
 scene) and 0.1 on colors, and mode coverage and precision.
@@ -32,14 +32,14 @@ from pathlib import Path
 
 import torch
 
-from reloc.checkpoint import configs_from, load_checkpoint, read_checkpoint
 from reloc.config import load_recipe, load_yaml, recipe_names, to_dict
 from reloc.data import open_eval_data
 from reloc.device import resolve_device
-from reloc.evaluate import evaluate
-from reloc.metrics import THRESHOLDS, threshold_key
-from reloc.model import METHODS
-from reloc.train import train
+from reloc.evaluation.evaluate import evaluate
+from reloc.evaluation.metrics import THRESHOLDS, threshold_key
+from reloc.models import METHODS
+from reloc.models.checkpoint import configs_from, load_checkpoint, read_checkpoint
+from reloc.training.train import train
 from sequences.atomic import atomic_output
 
 GAMMA = {"ceiling": 0.05, "colors": 0.1}  # the paper's gamma for its ceiling scene; 0.1 elsewhere

@@ -1,11 +1,11 @@
 """End-to-end localization throughput, with and without a Rerun recording, and peak memory.
 
-Runs ``reloc.pipeline.localize`` over a synthetic ceiling sequence with a trained checkpoint (or the
+Runs ``reloc.localization.pipeline.localize`` over a synthetic ceiling sequence with a trained checkpoint (or the
 oracle posterior), twice on the same frames: recording off (the NullRecorder) and recording to an .rrd.
 Frames are rendered beforehand so only the localization itself is timed.
 
     .venv/bin/python benchmarks/bench_e2e.py --checkpoint runs/ceiling.pt [--frames 300] [--threads 2] \
-        [--measurement kde|cvae]
+
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import torch
 
-from reloc.pipeline import LocalizeConfig, localize
-from reloc.recording import make_recorder
-from reloc.sources import open_sample_source
+from reloc.localization.pipeline import LocalizeConfig, localize
+from reloc.localization.sources import open_sample_source
+from reloc.visualization.recording import make_recorder
 from sequences.base import Sequence
 from sequences.synthetic import make_scene
 
@@ -54,13 +54,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--precision", default="auto")
-    ap.add_argument("--measurement", choices=["kde", "cvae"], default="kde",
-                    help="particle weights: KDE of the samples, or the CVAE's own likelihood")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     scene = make_scene("ceiling")
     seq = Prerendered(scene.sequence(args.frames, seed=4242, kidnap_at=args.frames // 2))
-    cfg = LocalizeConfig(measurement=args.measurement)
+    cfg = LocalizeConfig()
     rows = []
     for label in ("recording off", "recording on"):
         samples, _ = open_sample_source(
@@ -78,7 +76,7 @@ def main() -> None:
         )
     print(
         f"checkpoint {args.checkpoint}, {args.frames} frames, {args.threads} threads, "
-        f"M = {cfg.n_samples}, N = {cfg.filter.n_particles}, measurement {cfg.measurement}"
+        f"M = {cfg.n_samples}, N = {cfg.filter.n_particles}"
     )
     print(f"{'':<14} {'ms/frame':>9} {'frames/s':>9} {'kB/frame':>9}")
     for label, ms, fps, kb, _ in rows:

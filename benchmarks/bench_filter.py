@@ -10,7 +10,7 @@ measurement and as the proposal (Augmented-MCL injection on). Every step resampl
 decides, so the "resample" column includes steps without a resampling; ``--force-resample`` makes every
 step resample (ess_threshold = 1) to time the worst case.
 
-Target (issue 4): one update in at most 2 ms on 2 threads. The machine is shared: the load average is
+Target: one update in at most 2 ms on 2 threads. The machine is shared: the load average is
 printed with the figures; p10 and the CPU time of a step (process time, all threads; with one KDE thread it
 is the compute cost, which contention inflates far less than wall time) are the best guides to an idle
 machine. ``process_time`` has a coarse tick on some kernels, so read its median, not single steps.
@@ -60,7 +60,7 @@ def main() -> int:
     ap.add_argument("--mode-weight-power", type=float, default=FilterConfig.mode_weight_power,
                     help="1 = the plain KDE (no clustering of the samples)")
     ap.add_argument("--injection-min-top-share", type=float, default=FilterConfig.injection_min_top_share,
-                    help="the ambiguity gate (0.8 in docs/results/filter_ambiguity_gate.yaml; 0 = off)")
+                    help="the ambiguity gate (0 = off)")
     args = ap.parse_args()
 
     rng = np.random.default_rng(0)
@@ -73,7 +73,7 @@ def main() -> int:
                        resample_backend=args.resample_backend, ess_threshold=1.0 if args.force_resample else 0.5,
                        mode_weight_power=args.mode_weight_power,
                        injection_min_top_share=args.injection_min_top_share)
-    pf = ParticleFilter(cfg)
+    pf = ParticleFilter(cfg, np.random.default_rng(0))
     T = _pose(0.4, 0.3, 0.2)
     rows = []
     for f in range(args.frames):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reloc.recording import FrameLog, make_recorder
+from reloc.visualization.recording import FrameLog, make_recorder
 from sequences.base import Intrinsics
 
 

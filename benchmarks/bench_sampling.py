@@ -3,7 +3,7 @@
 Run: .venv/bin/python benchmarks/bench_sampling.py [--reps 50] [--threads 2]
 Prints the median (and 10th percentile) over the repetitions, after a warm-up, for the paper's model
 (ResNet-18, average pooling) and the CPU preset's (resnet10, CoordConv + flatten), from a prepared batch;
-plus the decoder alone, the latent refinement's extra cost per step, the importance critic's resampling
+plus the decoder alone, the importance critic's resampling
 (``--importance-factor``) on top of a batch's features, and the uint8 -> tensor preparation.
 Weights are random: speed does not depend on them.
 The target is <= 5 ms per 1000 samples at 224 px on 2 cores.
@@ -20,8 +20,9 @@ import torch
 
 from reloc.config import ModelConfig, load_recipe
 from reloc.device import bf16_is_fast
-from reloc.model import PoseNormalization, build_model
-from reloc.sampling import prepare_images, sample_tensors
+from reloc.inference.sampling import prepare_images, sample_tensors
+from reloc.models import build_model
+from reloc.models.base import PoseNormalization
 
 
 def timed(fn, reps: int) -> tuple[float, float]:
@@ -62,12 +63,6 @@ def main() -> None:
     with torch.inference_mode():
         med, p10 = timed(lambda: model.sample_from_features(feats, args.n, generator), args.reps)
     print(f"decoder alone, {args.n} latents: median {med:.2f} ms (p10 {p10:.2f})")
-    with torch.inference_mode():
-        R, t_n = model.sample_from_features(feats, args.n, generator)
-        for steps in (1, 2):
-            med, p10 = timed(lambda s=steps: model.refine(feats, R, t_n, s, 0.5, generator), args.reps)
-            print(f"latent refinement, {steps} step(s) on {args.n} samples (--refine-steps {steps}): "
-                  f"median {med:.2f} ms (p10 {p10:.2f})")
     critic_model = build_model("cvae", replace(model.config, critic_depth=3), norm).eval()
     with torch.inference_mode():
         for factor in (1, 8):

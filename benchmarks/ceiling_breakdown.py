@@ -1,7 +1,6 @@
 """Where a ceiling model succeeds and fails: recall, coverage and precision per kind of view.
 
-    .venv/bin/python benchmarks/ceiling_breakdown.py --checkpoint runs/ceiling.pt [--n 200] [--seed 1000] \
-        [--refine-steps K]
+    .venv/bin/python benchmarks/ceiling_breakdown.py --checkpoint runs/ceiling.pt [--n 200] [--seed 1000]
 
 Splits the held-out views (``synthetic:ceiling?n=N&seed=S``, the evaluation set of ``reloc evaluate``) by the
 number of true modes and, for the views that see a landmark, by the fraction of the image the landmark
@@ -15,12 +14,11 @@ import argparse
 import numpy as np
 import torch
 
-from reloc import metrics
-from reloc.checkpoint import load_checkpoint
-from reloc.config import DEFAULT_REFINE_TEMPERATURE
 from reloc.data import open_eval_data, open_scene
-from reloc.sampling import sample
-from reloc.sources import scene_overrides_of
+from reloc.evaluation import metrics
+from reloc.inference.sampling import sample
+from reloc.localization.sources import scene_overrides_of
+from reloc.models.checkpoint import load_checkpoint
 
 GAMMA = 0.05
 FRACTION_BINS = ((0.0, 0.01), (0.01, 0.03), (0.03, 1.01))
@@ -34,9 +32,8 @@ def parse_args(doc: str):
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--importance-factor", type=int, default=1, help="critic resampling (reloc.sampling)")
-    ap.add_argument("--refine-steps", type=int, default=0, help="latent refinement (reloc.sampling)")
-    ap.add_argument("--refine-temperature", type=float, default=DEFAULT_REFINE_TEMPERATURE)
+    ap.add_argument("--importance-factor", type=int, default=None,
+                    help="critic resampling (default: the checkpoint's own setting)")
     return ap.parse_args()
 
 
@@ -56,7 +53,6 @@ def samples_of(model, frames, args):
     for i in range(0, len(frames), 16):
         batch = frames[i:i + 16]
         R, t = sample(model, [f.image for f in batch], args.samples, generator=generator,
-                      refine_steps=args.refine_steps, refine_temperature=args.refine_temperature,
                       importance_factor=args.importance_factor)
         yield from zip(batch, R, t, strict=True)
 

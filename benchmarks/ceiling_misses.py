@@ -23,9 +23,9 @@ import torch
 from ceiling_breakdown import load, parse_args, samples_of  # this folder's script: the same options and views
 
 from reloc.data import images_to_batch, to_float
-from reloc.metrics import nearest_pose
-from reloc.model import kl_per_dim
-from reloc.sampling import image_features
+from reloc.evaluation.metrics import nearest_pose
+from reloc.inference.sampling import image_features
+from reloc.models.cvae import kl_per_dim
 
 
 def main() -> int:
@@ -51,7 +51,7 @@ def main() -> int:
     if model.method == "cvae":
         reconstruction(model, scene, all_frames)
         if model.critic is not None:
-            critic_at_modes(model, frames, max(args.importance_factor, 8) * args.samples)
+            critic_at_modes(model, frames, max(args.importance_factor or 1, 8) * args.samples)
     return 0
 
 
@@ -61,7 +61,7 @@ def critic_at_modes(model, frames, proposals: int) -> None:
     importance resampling (the critic's normalised weights), and the critic's log-weight at the exact mode and
     at the draws that land on it (within 0.3 m / 20 deg), both relative to the draws' mean weight. A mode the
     critic scores high at its exact pose but low at the draws near it is missed because the critic is sharper
-    than the CVAE's aim (the ninth session's finding, which widened the critic's jitter)."""
+    than the CVAE's aim (archive: ceiling-v20, which widened the critic's jitter for this reason)."""
     generator = torch.Generator().manual_seed(0)
     rows = []
     for f in frames:

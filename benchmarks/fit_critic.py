@@ -4,7 +4,7 @@
         [--iters 8000] [--pool 20000] [--depth 3] [--lr 1e-3] [--negatives 64] [--jitter-t 0.04] \
         [--jitter-deg 6] [--fresh] [--threads 2]
 
-`reloc train` with ``train.critic_iters`` > 0 runs this same stage at the end of training (reloc.train: the
+`reloc train` with ``train.critic_iters`` > 0 runs this same stage at the end of training (reloc.training.train: the
 ``CriticPool`` of views with their features computed once, ``critic_step``); this script runs it on a finished
 checkpoint, to try a critic without retraining the CVAE. The checkpoint's own critic is fine-tuned when it
 has the same layers (``--fresh`` starts anew). Prints the wall-clock time it took.
@@ -21,10 +21,10 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from reloc.checkpoint import load_checkpoint, save_checkpoint
 from reloc.errors import RelocError
-from reloc.model import build_model
-from reloc.train import CriticPool, DistContext, critic_step, derived_seed
+from reloc.models import build_model
+from reloc.models.checkpoint import load_checkpoint, save_checkpoint
+from reloc.training.train import CriticPool, DistContext, critic_step, derived_seed
 
 
 def main() -> int:

@@ -21,9 +21,10 @@ import time
 import torch
 
 from filter import FilterConfig
-from reloc.experiments import KidnapConfig, kidnap_experiment
-from reloc.pipeline import LocalizeConfig, write_json
-from reloc.sources import open_sample_source, scene_overrides_of
+from reloc.localization.kidnap import KidnapConfig, kidnap_experiment
+from reloc.localization.pipeline import LocalizeConfig
+from reloc.localization.sources import open_sample_source, scene_overrides_of
+from reloc.outputs import write_json
 from sequences.synthetic import make_scene
 
 

@@ -61,7 +61,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import FilterError
 from .kernels import kde_features, rows_within_reach
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
@@ -187,25 +186,6 @@ def logsumexp(x: np.ndarray) -> float:
     dispatch for 2000 numbers (the filter calls this twice a step)."""
     m = float(x.max())
     return m + math.log(float(np.exp(x - m).sum()))
-
-
-def density_likelihood(log_p_N: np.ndarray, log_p_ref_K: np.ndarray, outlier_weight: float) -> KdeLikelihood:
-    """The normalised likelihood of the KDE's form, l_i = (1 - eps) p(x_i) / p_bar + eps, for a density the
-    caller evaluates itself (for example a generative model's own estimate of p(pose | image)).
-
-    ``log_p_N``: log p at the particles, up to a constant shared with ``log_p_ref_K``: log p at K of the
-    frame's own samples, whose mean value p_bar makes l dimensionless (about 1 where the model puts its
-    samples, eps far from them) exactly as for the KDE. Non-finite values count as p = 0.
-    """
-    log_p_N = np.where(np.isfinite(log_p_N), log_p_N, -np.inf)
-    ref = np.asarray(log_p_ref_K, dtype=float)
-    ref = ref[np.isfinite(ref)]
-    if len(ref) == 0:
-        raise FilterError("density_likelihood: the density is not finite at any reference sample")
-    log_p_bar = logsumexp(ref) - math.log(len(ref))
-    eps = float(outlier_weight)
-    return KdeLikelihood(log_l_N=np.logaddexp(math.log1p(-eps) + (log_p_N - log_p_bar), math.log(eps)),
-                         n_samples=len(ref))
 
 
 def top_mode_share(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: float) -> float:

@@ -4,7 +4,7 @@ Augmented-MCL re-injection from proposal samples.
 One ``step`` runs, in this order:
 1. predict: every particle moves by ``T_prev_cur`` plus AMCL-style noise (``motion.py``);
 2. weight: particle i gets l_i^beta, l_i the normalised KDE likelihood of this frame's measurement samples
-   (``measurement.py``), or of a density the caller evaluates (``meas_log_density``, e.g. the CVAE's own);
+   (``measurement.py``);
    the mean of l^beta under the prior weights (the "mean likelihood", ~1 while tracking,
    ``outlier_weight ** beta`` when every particle is far from every sample) updates w_slow/w_fast;
 3. estimate: hypotheses from the weighted posterior (``estimate.py``), before resampling and injection
@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -51,7 +50,7 @@ import numpy as np
 from .errors import FilterError
 from .estimate import Hypothesis, cluster_hypotheses
 from .kernels import rotation_errors
-from .measurement import density_likelihood, kde_likelihood, logsumexp, top_mode_share
+from .measurement import kde_likelihood, logsumexp, top_mode_share
 from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
 from .resample import BACKENDS, METHODS, resample_indexes
@@ -94,7 +93,6 @@ def _blas_limit(n_threads: int | None):
 class FilterConfig:
     # --- particles and randomness
     n_particles: int = 2000  # N
-    seed: int | None = 0  # seeds the filter's generator when none is passed to ParticleFilter
     n_threads: int = 1  # threads for the KDE rows (numpy releases the GIL); 2 pays only on idle cores
     blas_threads: int | None = 1  # numpy's BLAS threads during a step (threadpoolctl); None: leave alone
     # --- motion model (AMCL alphas, same meaning as sequences/odometry.py; floors added in quadrature)
@@ -102,11 +100,9 @@ class FilterConfig:
     # --- measurement model (KDE of the pose samples)
     bandwidth_trans_m: float = 0.15  # h: std of the Gaussian translation kernel
     bandwidth_rot_deg: float = 8.0  # s: std (small angles) of the chordal rotation kernel
-    # eps in (0, 1): mixture weight of the outlier term; caps a frame's likelihood ratio at ~1/eps. A learned
-    # posterior misses the true mode on runs of similar frames (mode precision ~0.5-0.7 on the ceiling). With
-    # the plain KDE 0.15 was best on the tuning sequences (seeds 0-9: ATE 0.46 m against 0.64 m at 0.05);
-    # with mode balancing (below) 0.05-0.15 gave 0.15-0.84 m there, 0.1 the lowest and steadiest over three
-    # filter seeds (0.14-0.15 m), and 0.133 m on seeds 0-39. The exact posterior needs no floor that high.
+    # eps in (0, 1): mixture weight of the outlier term; caps a frame's likelihood ratio at ~1/eps, so that a
+    # learned posterior that misses the true mode on a run of similar frames cannot wipe out the belief.
+    # Chosen on the tuning sequences (archive: kidnap-modebal).
     outlier_weight: float = 0.1
     likelihood_power: float = 0.3  # beta in (0, 1]: weights use l^beta (tempering; see the module docstring)
     kde_max_samples: int | None = 256  # random subset of the samples used by the KDE (None: all; speed)
@@ -128,29 +124,15 @@ class FilterConfig:
     alpha_fast: float = 0.3  # rate of the fast running average (~3 frames)
     constant_injection: float = 0.0  # fraction injected every step ("constant" mode; added in "augmented")
     max_injection: float = 0.5  # never replace more than this fraction of the particles in one step
-    # Weight of an injected particle relative to a resampled one (1: every particle 1/N after injection, as in
-    # the book). Below 1 the injected particles must earn their weight over the next frames before they
-    # outweigh the belief they joined: a few frames of a model that has lost the true mode no longer hand the
-    # belief to its wrong modes, at the cost of about log(1/w) / (beta log(1/eps)) frames of recovery.
-    injection_weight: float = 1.0
     # Ambiguity gate (0 turns it off: inject from every frame, the book's rule). Inject only from frames whose
     # proposal samples are unambiguous: their largest mode (the clustering of the mode-balanced KDE, on up to
     # kde_max_samples of them) holds at least this share. A view that fits several copies of the room proposes
     # the copies the network happens to find, and particles injected there can start the filter on a wrong
     # copy; with the gate a kidnapped robot waits for a view that names its place. The price: a robot carried
     # into a region with no unique view keeps its old belief until it sees one (``StepResult.
-    # injection_held_back`` says so on every such frame; see also the patience below).
-    # On the 40 tuning sequences (v4 model, three filter seeds) 0.8 gave ATE 0.096-0.101 m against 0.128-0.133
-    # m without the gate, recovery unchanged (median 4 frames); 0.7 / 0.9 gave 0.102 / 0.096 m; 0.5 let one run
-    # follow a wrong copy (0.41 m). On by default since the seventh session (README, Kidnapped robot);
-    # ``docs/results/filter_no_gate.yaml`` turns it off. The uniform proposal is never gated (pipeline).
+    # injection_held_back`` says so on every such frame). 0.8 was chosen on the tuning sequences (archive:
+    # kidnap-gate). The uniform proposal is never gated (reloc's pipeline).
     injection_min_top_share: float = 0.8
-    # With the gate on: after this many consecutive frames that wanted to inject and were held back, inject
-    # anyway (particles at every copy the ambiguous frame proposes), so a robot in a region with no unique view
-    # re-localises onto its copies instead of staying lost. None: wait for an unambiguous frame however long.
-    # On the tuning sequences every patience tried (5, 10, 20, 50 frames) brought back the wrong-copy run
-    # (ATE 0.30-0.42 m): the learned posterior misses the true copy for longer than that.
-    injection_gate_patience: int | None = None
     # --- resampling
     resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
     resample_backend: str = "numpy"  # "numpy" (vectorised, same draws) | "filterpy" (see resample.py)
@@ -198,8 +180,6 @@ class FilterConfig:
                 bad(name, "a number in (0, 1]")
         if not 0 < self.outlier_weight < 1:
             bad("outlier_weight", "a number in (0, 1)")
-        if not 0 < self.injection_weight <= 1:
-            bad("injection_weight", "a number in (0, 1]")
         for name in ("constant_injection", "max_injection", "ess_threshold", "hypothesis_min_weight",
                      "injection_min_top_share",
                      "converged_weight", "cluster_min_cell_weight", "estimate_persistence"):
@@ -209,9 +189,6 @@ class FilterConfig:
             bad("kde_max_samples", "None or an integer >= 1")
         if not self.kde_n_reference >= 1:
             bad("kde_n_reference", "an integer >= 1")
-        if self.injection_gate_patience is not None and not (isinstance(self.injection_gate_patience, int)
-                                                             and self.injection_gate_patience >= 0):
-            bad("injection_gate_patience", "None or an integer >= 0")
         if not self.seed_spread_scale >= 0:
             bad("seed_spread_scale", "a number >= 0")
         if self.injection not in INJECTION_MODES:
@@ -303,14 +280,14 @@ def _check_T(T, name: str) -> np.ndarray | None:
 class ParticleFilter:
     """Particle filter over SE(3) whose measurements and proposals are pose samples (arrays)."""
 
-    def __init__(self, config: FilterConfig | None = None, rng: np.random.Generator | None = None):
-        self.config = config or FilterConfig()
-        self.rng = rng if rng is not None else np.random.default_rng(self.config.seed)
+    def __init__(self, config: FilterConfig, rng: np.random.Generator):
+        """``rng``: the filter's one generator (motion noise, KDE subsets, resampling, injection slots)."""
+        self.config = config
+        self.rng = rng
         self._ps: ParticleSet | None = None
         self.w_slow: float | None = None  # Augmented-MCL averages; set by the first measurement
         self.w_fast: float | None = None
         self._last_estimate: np.ndarray | None = None  # T_world_cam reported by the previous step
-        self._held_back = 0  # consecutive frames whose injection the ambiguity gate held back
 
     # ---- state ---------------------------------------------------------------------------------------------
     @property
@@ -345,7 +322,6 @@ class ParticleFilter:
         self._ps = ParticleSet(R_p, t_p, np.full(N, -math.log(N)))
         self.w_slow = self.w_fast = None
         self._last_estimate = None
-        self._held_back = 0
 
     def injection_fraction(self) -> float:
         c = self.config
@@ -373,8 +349,7 @@ class ParticleFilter:
         self._last_estimate = best.T_world_cam
         return best
 
-    def step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R=None, proposal_t=None, *,
-             meas_log_density: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> StepResult:
+    def step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R=None, proposal_t=None) -> StepResult:
         """One filter update for one frame; see the module docstring for the order of operations.
 
         ``T_prev_cur``: odometry increment (T_world_cur = T_world_prev @ T_prev_cur) or None (diffusion only).
@@ -383,31 +358,20 @@ class ParticleFilter:
         Sample rows holding NaN or inf are dropped (``n_samples_used`` says how many remained); with none left
         the measurement update is skipped (weights unchanged, ``mean_likelihood`` None). Wrong shapes and
         matrices that are not rotations raise FilterError.
-        ``meas_log_density``: instead of the KDE of the samples, weight the particles by a density the caller
-        evaluates, ``f(R_N33, t_N3) -> log p (N,)`` up to a constant (e.g. the CVAE's own likelihood of a pose).
-        It is normalised like the KDE (``measurement.density_likelihood``): by its mean value at
-        ``kde_n_reference`` of this frame's samples, which it is called on in the same batch.
         """
         with _blas_limit(self.config.blas_threads):
-            return self._step(T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, meas_log_density)
+            return self._step(T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t)
 
-    def _weigh(self, R, t, mR, mt, log_density):
+    def _weigh(self, R, t, mR, mt):
         c = self.config
-        if log_density is None:
-            return kde_likelihood(R, t, mR, mt, bandwidth_trans_m=c.bandwidth_trans_m,
-                                  bandwidth_rot_deg=c.bandwidth_rot_deg, outlier_weight=c.outlier_weight,
-                                  rng=self.rng, max_samples=c.kde_max_samples, n_reference=c.kde_n_reference,
-                                  n_threads=c.n_threads, mode_weight_power=c.mode_weight_power,
-                                  mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
-                                  mode_min_fraction=c.mode_min_fraction)
-        N, K = len(R), min(c.kde_n_reference, len(mR))
-        ref = self.rng.choice(len(mR), size=K, replace=False)
-        log_p = np.asarray(log_density(np.concatenate([R, mR[ref]]), np.concatenate([t, mt[ref]])), dtype=float)
-        if log_p.shape != (N + K,):
-            raise FilterError(f"meas_log_density: expected {N + K} values (one per pose), got shape {log_p.shape}")
-        return density_likelihood(log_p[:N], log_p[N:], c.outlier_weight)
+        return kde_likelihood(R, t, mR, mt, bandwidth_trans_m=c.bandwidth_trans_m,
+                              bandwidth_rot_deg=c.bandwidth_rot_deg, outlier_weight=c.outlier_weight,
+                              rng=self.rng, max_samples=c.kde_max_samples, n_reference=c.kde_n_reference,
+                              n_threads=c.n_threads, mode_weight_power=c.mode_weight_power,
+                              mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
+                              mode_min_fraction=c.mode_min_fraction)
 
-    def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, log_density) -> StepResult:
+    def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t) -> StepResult:
         c = self.config
         ps = self._require()
         clock = time.perf_counter
@@ -431,7 +395,7 @@ class ParticleFilter:
         mean_lik = None
         n_used = 0
         if len(mR):
-            kde = self._weigh(R, t, mR, mt, log_density)
+            kde = self._weigh(R, t, mR, mt)
             n_used = kde.n_samples
             log_post = log_w + c.likelihood_power * kde.log_l_N
             log_evidence = logsumexp(log_post)  # log sum_i w_prior_i l_i^beta (log_w is normalised)
@@ -455,15 +419,11 @@ class ParticleFilter:
         inj_fraction = self.injection_fraction()
         n_inj = int(round(inj_fraction * N)) if pR is not None and len(pR) else 0
         held_back = False
-        if n_inj and c.injection_min_top_share > 0 and (c.injection_gate_patience is None
-                                                        or self._held_back < c.injection_gate_patience):
+        if n_inj and c.injection_min_top_share > 0:
             m = len(pR) if c.kde_max_samples is None else min(len(pR), c.kde_max_samples)
             sub = self.rng.choice(len(pR), size=m, replace=False) if m < len(pR) else slice(None)
             if top_mode_share(pR[sub], pt[sub], c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
                 n_inj, held_back = 0, True
-                self._held_back += 1
-        if n_inj or inj_fraction == 0:
-            self._held_back = 0
         resampled = ess < c.ess_threshold * N or n_inj > 0
         if resampled:
             idx = resample_indexes(w, self.rng, c.resample_method, c.resample_backend)
@@ -472,9 +432,6 @@ class ParticleFilter:
             if n_inj:
                 slots = self.rng.choice(N, size=n_inj, replace=False)
                 R[slots], t[slots] = draw_from_samples(pR, pt, n_inj, self.rng, *self._spread())
-                if c.injection_weight < 1.0:
-                    log_w[slots] += math.log(c.injection_weight)
-                    log_w -= logsumexp(log_w)
         self._ps = ParticleSet(R, t, log_w)
         t5 = clock()
         timings = {"check": t1 - t0, "predict": t2 - t1, "weight": t3 - t2, "estimate": t4 - t3,

@@ -3,13 +3,19 @@
 Tangent vectors are ``xi = [rho, phi]`` (translation part first, then the rotation vector), the same
 order as ``sequences/odometry.py``. ``exp`` is the exact SE(3) exponential: rotation ``exp(phi)`` and
 translation ``V(phi) @ rho`` with V the left Jacobian of SO(3); ``log`` is its inverse for rotation
-angles below pi.
+angles below pi. Transforms, rotation angles and chordal means live in ``sequences.geometry`` (one home for
+every layer) and are re-exported here.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from sequences.geometry import chordal_mean, make_T, project_to_so3, rotation_angle
+
+__all__ = ["chordal_mean", "compose", "cross", "make_T", "project_to_so3", "rotation_angle", "se3_exp", "se3_exp_rows",
+           "se3_log", "split_T"]
 
 _SMALL_ANGLE = 1e-4  # below this (rad) the Jacobian coefficients use their Taylor series
 
@@ -109,17 +115,6 @@ def se3_log(R_N33: np.ndarray, t_N3: np.ndarray) -> np.ndarray:
     return xi[0] if single else xi
 
 
-def make_T(R_N33: np.ndarray, t_N3: np.ndarray) -> np.ndarray:
-    """Stack rotations and translations into 4x4 transforms ((N, 4, 4), or (4, 4) for one pose)."""
-    R = np.asarray(R_N33, dtype=float)
-    t = np.asarray(t_N3, dtype=float)
-    T = np.zeros(R.shape[:-2] + (4, 4))
-    T[..., :3, :3] = R
-    T[..., :3, 3] = t
-    T[..., 3, 3] = 1.0
-    return T
-
-
 def split_T(T_N44: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """4x4 transform(s) -> (R, t) copies."""
     T = np.asarray(T_N44, dtype=float)
@@ -131,30 +126,3 @@ def compose(R_a: np.ndarray, t_a: np.ndarray, R_b: np.ndarray, t_b: np.ndarray) 
     R = np.matmul(R_a, R_b)
     t = np.einsum("...ij,...j->...i", R_a, t_b) + t_a
     return R, t
-
-
-def rotation_angle(R_a: np.ndarray, R_b: np.ndarray | None = None) -> np.ndarray:
-    """Geodesic angle (rad) of R_a, or between R_a and R_b, from the trace (broadcasts over batches)."""
-    if R_b is None:
-        tr = np.trace(R_a, axis1=-2, axis2=-1)
-    else:
-        tr = np.einsum("...ij,...ij->...", R_a, R_b)  # trace(R_a^T R_b)
-    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-
-
-def project_to_so3(M_N33: np.ndarray) -> np.ndarray:
-    """Nearest rotation(s) in Frobenius norm (SVD, determinant fixed to +1)."""
-    U, _, Vt = np.linalg.svd(M_N33)
-    # det(U V^T) = sign(det M) as the singular values are >= 0 (np.linalg.det: ~6 us for a few matrices,
-    # np.cross ~40 us of axis bookkeeping).
-    d = np.sign(np.linalg.det(M_N33))
-    d = np.where(d == 0, 1.0, d)
-    U[..., :, 2] *= d[..., None]
-    return U @ Vt
-
-
-def chordal_mean(R_N33: np.ndarray, w_N: np.ndarray | None = None) -> np.ndarray:
-    """Chordal L2 mean of rotations: SVD projection of their (weighted) arithmetic mean."""
-    R = np.asarray(R_N33, dtype=float)
-    M = R.mean(axis=0) if w_N is None else np.einsum("n,nij->ij", np.asarray(w_N, float), R)
-    return project_to_so3(M)

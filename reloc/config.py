@@ -1,18 +1,9 @@
-"""Typed configuration of the model and of training, with named presets and YAML overrides.
+"""Typed configuration of the model, of training and of sampling; the recipes shipped with the package.
 
-Defaults in code are the paper's values (Zangeneh et al., IROS 2024, Sec. IV). Two presets:
-
-- ``paper``: ResNet-18 with global average pooling at 224x224 (after resizing the shortest edge to 256),
-  AdamW lr 1e-4, M = 1000 latent samples per training image: the faithful reproduction.
-- ``cpu``: for a 30-minute budget on 2 CPU cores (NOTES.md): 128x128 input without random crops, batch 32,
-  a narrow (base width 16) ResNet with one block per stage (``resnet10``: 10 convolutions like the small
-  CNN NOTES.md trained), CoordConv input channels and a flattened last feature
-  map (see ``ModelConfig.pooling``), lr 3e-4, M = 64, a short KL warm-up (0 -> beta over the first 500
-  steps, scaled like the paper's) and a bf16 backbone where native (2-3x faster steps).
-  Deviations from the paper, documented rather than hidden; ``paper`` keeps the faithful baseline, and
-  ``model: {backbone: resnet18}`` restores the paper's backbone (needed for ImageNet weights).
-
-A YAML file overrides either preset: ``{model: {...}, train: {...}}`` with the field names below.
+Defaults in code are the paper's values (Zangeneh et al., IROS 2024, Sec. IV). A recipe (``reloc/recipes/NAME.yaml``,
+``--preset NAME``) is a complete set of overrides on them, with a one-line description, its hardware and what to
+expect; a user's YAML (``--config``) overrides a recipe field by field: ``{model: {...}, train: {...},
+sample: {...}}`` with the field names below. Every field that departs from the paper says why in its comment.
 """
 
 from __future__ import annotations
@@ -26,13 +17,10 @@ from pathlib import Path
 
 import yaml
 
-from .errors import InputError
+from reloc.errors import InputError
 
 TRANSLATION_HEADS = ("world", "world+camera")  # ModelConfig.translation_head
-PRECISIONS = ("fp32", "bf16", "auto")  # inference precision of the backbone, see reloc.sampling
-# T of the CVAE's own pose likelihood exp(-d_pose / T) (reloc.sampling.pose_log_likelihood; --measurement cvae)
-DEFAULT_LIKELIHOOD_TEMPERATURE = 0.3  # chosen on the tuning sequences (seeds 0-39) among 0.1-1
-DEFAULT_REFINE_TEMPERATURE = 0.5  # of the latent chain when refine_steps > 0 (reloc.sampling; 0.5 vs 1 in README)
+PRECISIONS = ("fp32", "bf16", "auto")  # inference precision of the backbone, see reloc.inference.sampling
 
 
 @dataclass(frozen=True)
@@ -41,7 +29,7 @@ class ModelConfig:
     base_width: int = 64  # channels of the first stage (64 = torchvision); stages use 1x, 2x, 4x, 8x
     # How the last feature map becomes the image feature vector. "avg": global average pooling (the paper,
     # torchvision's ResNet). "flatten": flatten C x h x w and project linearly to ``feature_dim``; keeps where
-    # in the image a seam or a light sits, which is what fixes the pose inside a lattice cell (NOTES.md).
+    # in the image a seam or a light sits, which is what fixes the pose inside a lattice cell.
     pooling: str = "avg"
     coord_channels: bool = False  # CoordConv: append x, y pixel coordinates in [-1, 1] as input channels
     feature_dim: int = 512  # projection width of the "flatten" head ("avg" gives 8 x base_width = 512)
@@ -62,7 +50,7 @@ class ModelConfig:
     # layers over the pose and its own Linear+ReLU(embed_dim) of the (detached) image features, trained beside
     # the CVAE to tell the true pose from the CVAE's own prior samples (TrainConfig.critic_weight). Its logit
     # estimates log p(y | x) / q(y | x) up to a constant per image, so prior samples resampled in proportion to
-    # exp(s) (reloc.sampling, ``importance_factor``) follow the true posterior more closely (see
+    # exp(s) (reloc.inference.sampling, ``importance_factor``) follow the true posterior more closely (see
     # CVAEPosePosterior.critic_logits).
     critic_depth: int = 0
     image_size: int = 224  # square crop fed to the network
@@ -114,33 +102,19 @@ class TrainConfig:
     beta: float = 0.3  # weight of KL(q(z|y) || N(0, I)) after warm-up
     beta_warmup_start: int = 1000  # beta is 0 before this iteration ...
     beta_warmup_iters: int = 4000  # ... then rises linearly to ``beta`` over this many iterations
-    # Optional decay after the warm-up (not in the paper): beta falls linearly from ``beta`` to ``beta_end``
-    # at the last iteration. A high beta early makes z dear, so the decoder learns to read the image; the
-    # lower beta late lets z carry the choice among identical-looking modes. None: beta stays constant.
-    beta_end: float | None = None
-    # "Free bits" (not in the paper; 0 = the paper's loss): per latent dimension, the batch-mean KL below this
-    # many nats is not penalised (see reloc.model.kl_penalty).
-    kl_free_nats_per_dim: float = 0.0
     # The warm-up above is meant for runs of at least this many iterations; shorter runs scale its start and
     # length by iters / schedule_reference_iters, so the schedule keeps its shape (see train.beta_at).
     schedule_reference_iters: int = 10_000
     lambda_r: float = 1.0  # weight of ||R_hat - R||_F
-    # Weight of ||t_hat - t||_2 in the normalised scene frame (positions in [-1, 1], see reloc.model), so one
+    # Weight of ||t_hat - t||_2 in the normalised scene frame (positions in [-1, 1], see reloc.models.base), so one
     # value serves every scene. The paper tunes it per scene and states no value; 4 balances the two terms
     # at the 0.3 m / 20 deg threshold of a room-sized scene (half-extent 2.4 m: 0.125 x 4 = 0.5, the
     # Frobenius distance of a 20 deg rotation is 0.49) and learned the colors modes far faster than 1.
     lambda_t: float = 4.0
     latent_samples: int = 1000  # M, reparameterised samples of z ~ q(z|y) per training image
-    # Prior winner-takes-all term (not in the paper; 0 = the paper's loss): draw prior_wta_samples latents from
-    # N(0, I) per image and add prior_wta_weight x the smallest pose distance among their decodings. The
-    # CVAE trains the decoder on latents from q(z|y), which name the true mode; nothing in its loss makes
-    # *prior* latents, the ones sampled at test time, reach every mode of an ambiguous view. This does.
-    prior_wta_weight: float = 0.0
-    prior_wta_samples: int = 64
     # Synthetic scenes with landmarks only (not in the paper): this fraction of the training views is drawn among
     # the views with no landmark in sight (the multimodal ones), on top of those a uniform draw gives anyway.
     ambiguous_fraction: float = 0.0
-    fragment_fraction: float = 0.0  # ... and this fraction among views that show only a fragment of a landmark
     # Importance critic (ModelConfig.critic_depth > 0; not in the paper): weight of its InfoNCE loss, where each
     # training image's true pose competes with ``critic_negatives`` poses decoded from prior latents. The
     # critic sees detached features and has its own parameters and random generator, so the CVAE trains
@@ -174,10 +148,6 @@ class TrainConfig:
     val_gamma: float = 0.1  # recall's gamma during validation
     ckpt_every: int = 1000  # iterations between atomic checkpoints (one is always written at the end)
     log_every: int = 10  # iterations between progress-bar updates
-    # Make the next batch in a background thread while this one trains (data.Prefetcher). Off by default: on
-    # this 2-core CPU the thread competes with torch's own and 300 ceiling steps took 26-27 s against 22-25 s
-    # without it; it pays where the CPU is idle during the step (training on a GPU).
-    prefetch: bool = False
     seed: int = 0  # seeds every random generator (poses, augmentation, latents, initialisation)
 
     def beta_at(self, step: int) -> float:
@@ -193,11 +163,7 @@ class TrainConfig:
             return 0.0
         if length > 0 and step < start + length:
             return self.beta * (step - start) / length
-        if self.beta_end is None:
-            return self.beta
-        decay_start = start + max(0.0, length)
-        progress = min(1.0, (step - decay_start) / max(1.0, self.iters - 1 - decay_start))
-        return self.beta + (self.beta_end - self.beta) * progress
+        return self.beta
 
     def lr_at(self, step: int) -> float:
         """Learning rate of iteration ``step`` (0-based) under ``lr_schedule``."""
@@ -225,14 +191,9 @@ class TrainConfig:
         for name in ("lr", "beta", "lambda_r", "lambda_t"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{where} [{name}]: expected a positive number, got {getattr(self, name)!r}")
-        if self.beta_end is not None and not self.beta_end > 0:
-            raise InputError(f"{where} [beta_end]: expected a positive number or null, got {self.beta_end!r}")
-        for name in ("ambiguous_fraction", "fragment_fraction"):
-            if not 0 <= getattr(self, name) < 1:
-                raise InputError(f"{where} [{name}]: expected a fraction in [0, 1), got {getattr(self, name)!r}")
-        if self.ambiguous_fraction + self.fragment_fraction >= 1:
-            raise InputError(f"{where} [ambiguous_fraction + fragment_fraction]: expected a sum below 1, got "
-                             f"{self.ambiguous_fraction + self.fragment_fraction!r}")
+        if not 0 <= self.ambiguous_fraction < 1:
+            raise InputError(f"{where} [ambiguous_fraction]: expected a fraction in [0, 1), got "
+                             f"{self.ambiguous_fraction!r}")
         if not self.critic_weight >= 0:
             raise InputError(f"{where} [critic_weight]: expected >= 0, got {self.critic_weight!r}")
         for name in ("critic_jitter_t", "critic_jitter_deg"):
@@ -246,13 +207,6 @@ class TrainConfig:
             raise InputError(f"{where} [critic_lr]: expected a positive number, got {self.critic_lr!r}")
         if self.critic_negatives < 1:
             raise InputError(f"{where} [critic_negatives]: expected a positive integer, got {self.critic_negatives!r}")
-        if not self.prior_wta_weight >= 0:
-            raise InputError(f"{where} [prior_wta_weight]: expected >= 0, got {self.prior_wta_weight!r}")
-        if self.prior_wta_samples < 1:
-            raise InputError(f"{where} [prior_wta_samples]: expected a positive integer, got "
-                             f"{self.prior_wta_samples!r}")
-        if not self.kl_free_nats_per_dim >= 0:
-            raise InputError(f"{where} [kl_free_nats_per_dim]: expected >= 0, got {self.kl_free_nats_per_dim!r}")
         if self.lr_schedule not in ("constant", "cosine"):
             raise InputError(f"{where} [lr_schedule]: expected constant or cosine, got {self.lr_schedule!r}")
         if not 0 <= self.lr_min_ratio <= 1:
@@ -270,7 +224,7 @@ class TrainConfig:
 class SampleConfig:
     """How a trained model is sampled by default; stored in its checkpoint, overridden by command-line flags."""
 
-    # K > 1: draw K x n prior samples and keep n by resampling with the importance critic (reloc.sampling);
+    # K > 1: draw K x n prior samples and keep n by resampling with the importance critic (reloc.inference.sampling);
     # needs ModelConfig.critic_depth > 0. 1: the paper's plain prior sampling.
     importance_factor: int = 1
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 from typing import TYPE_CHECKING
 
-from .errors import InputError
+from reloc.errors import InputError
 
 if TYPE_CHECKING:  # torch is imported inside the functions so that building the CLI parser stays light
     import torch

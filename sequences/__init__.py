@@ -1,10 +1,22 @@
-"""Where frames come from: synthetic ambiguous scenes, public dataset formats, ROS 2 MCAP bags."""
+"""Where frames come from: synthetic ambiguous scenes, public dataset formats, ROS 2 MCAP bags.
 
-from .base import Frame, Intrinsics, Sequence
-from .errors import FormatError, MissingDataError, OutputExistsError, SequenceError, UnknownFormatError
-from .factory import detect_format, open_sequence, summarize
-from .writers import write_sequence
+The names below load on first use, so that ``import sequences.geometry`` (the SE(3) helpers ``filter/`` uses)
+does not import every reader and its libraries.
+"""
 
-__all__ = ["Frame", "Intrinsics", "Sequence", "SequenceError", "FormatError", "MissingDataError",
-           "UnknownFormatError", "OutputExistsError", "open_sequence", "detect_format", "summarize",
-           "write_sequence"]
+import importlib
+
+_EXPORTS = {
+    "Frame": "base", "Intrinsics": "base", "Sequence": "base",
+    "SequenceError": "errors", "FormatError": "errors", "MissingDataError": "errors",
+    "UnknownFormatError": "errors", "OutputExistsError": "errors",
+    "open_sequence": "factory", "detect_format": "factory", "summarize": "factory",
+    "write_sequence": "writers",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'sequences' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"sequences.{_EXPORTS[name]}"), name)

@@ -1,4 +1,5 @@
-"""Small SE(3) helpers for the sequences layer (rotations through scipy)."""
+"""SE(3) helpers on arrays, the one home of what every layer needs (transforms, rotation angles, chordal means);
+rotation parametrisations through scipy. ``filter/`` imports these too: pure numpy, no I/O."""
 
 from __future__ import annotations
 
@@ -10,11 +11,42 @@ from scipy.spatial.transform import Rotation
 from .errors import FormatError
 
 
-def make_T(R_33: np.ndarray, t_3: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R_33
-    T[:3, 3] = t_3
+def make_T(R_N33: np.ndarray, t_N3: np.ndarray) -> np.ndarray:
+    """Stack rotations and translations into 4x4 transforms ((N, 4, 4), or (4, 4) for one pose)."""
+    R = np.asarray(R_N33, dtype=float)
+    t = np.asarray(t_N3, dtype=float)
+    T = np.zeros(R.shape[:-2] + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
     return T
+
+
+def rotation_angle(R_a: np.ndarray, R_b: np.ndarray | None = None) -> np.ndarray:
+    """Geodesic angle (rad) of R_a, or between R_a and R_b, from the trace (broadcasts over batches)."""
+    if R_b is None:
+        tr = np.trace(R_a, axis1=-2, axis2=-1)
+    else:
+        tr = np.einsum("...ij,...ij->...", R_a, R_b)  # trace(R_a^T R_b)
+    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+
+
+def project_to_so3(M_N33: np.ndarray) -> np.ndarray:
+    """Nearest rotation(s) in Frobenius norm (SVD, determinant fixed to +1)."""
+    U, _, Vt = np.linalg.svd(M_N33)
+    # det(U V^T) = sign(det M) as the singular values are >= 0 (np.linalg.det: ~6 us for a few matrices,
+    # np.cross ~40 us of axis bookkeeping).
+    d = np.sign(np.linalg.det(M_N33))
+    d = np.where(d == 0, 1.0, d)
+    U[..., :, 2] *= d[..., None]
+    return U @ Vt
+
+
+def chordal_mean(R_N33: np.ndarray, w_N: np.ndarray | None = None) -> np.ndarray:
+    """Chordal L2 mean of rotations: SVD projection of their (weighted) arithmetic mean."""
+    R = np.asarray(R_N33, dtype=float)
+    M = R.mean(axis=0) if w_N is None else np.einsum("n,nij->ij", np.asarray(w_N, float), R)
+    return project_to_so3(M)
 
 
 def invert_T(T_44: np.ndarray) -> np.ndarray:
@@ -72,11 +104,6 @@ def check_quat(q_wxyz, path: str | Path, *, line: int | None = None, field: str 
     if abs(n - 1.0) > tol:
         raise FormatError(path, f"quaternion is not unit length (norm {n:.4f})", line=line, field=field)
     return q / n
-
-
-def rotation_angle_deg(R_33: np.ndarray) -> float:
-    c = (np.trace(R_33) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 def trajectory_length_m(poses_N44: np.ndarray) -> float:

@@ -34,7 +34,7 @@ def _run(injection: str, **config):
     scene = synthetic.make_scene("ceiling")
     seq = scene.sequence(n_frames=N_FRAMES, seed=0, kidnap_at=KIDNAP_AT)
     rng = np.random.default_rng(5)
-    pf = ParticleFilter(FilterConfig(injection=injection, **config))
+    pf = ParticleFilter(FilterConfig(injection=injection, **config), np.random.default_rng(0))
     consistent = None
     out = []
     for i in range(len(seq)):
@@ -65,12 +65,6 @@ def default():
     return _run("augmented")
 
 
-@pytest.fixture(scope="module")
-def gated():
-    """The ambiguity gate on, giving way after 10 frames held back (FilterConfig.injection_gate_patience)."""
-    return _run("augmented", injection_min_top_share=0.8, injection_gate_patience=10)
-
-
 def test_the_sequence_has_ambiguity_landmarks_and_a_kidnapping(augmented):
     n_modes = [o["n_modes"] for o in augmented]
     assert min(n_modes[:20]) >= 4 and set(n_modes[25:KIDNAP_AT]) == {1} and min(n_modes[KIDNAP_AT:110]) >= 4
@@ -86,14 +80,11 @@ def test_keeps_every_consistent_mode_while_ambiguous_then_converges(augmented):
         assert r.converged and et < 0.05 and er < 2.5  # samples: 3 cm, 1.5 deg per axis (2.6 deg RMS)
 
 
-@pytest.mark.parametrize("run, delay", [("augmented", 0), ("gated", 10)])
-def test_relocalises_after_the_kidnapping_into_an_ambiguous_place(run, delay, request):
-    """The book's rule injects at every copy the ambiguous view proposes within a few frames; the
-    ambiguity gate holds injection back for its patience (10 frames) first, as no view in this stretch names
-    its place, then does the same."""
-    out = request.getfixturevalue(run)
+def test_relocalises_after_the_kidnapping_into_an_ambiguous_place(augmented):
+    """The book's rule (the gate off) injects at every copy the ambiguous view proposes within a few frames."""
+    out = augmented
     assert out[KIDNAP_AT]["gt_weight"] == 0.0  # the belief is elsewhere at first
-    for o in out[KIDNAP_AT + 8 + delay:]:
+    for o in out[KIDNAP_AT + 8:]:
         assert o["gt_weight"] >= 0.1 and min(o["alive"]) >= 0.1, o["alive"]
     for o in out[-4:]:
         assert o["result"].converged and pose_error(o["result"].estimate.T_world_cam, o["frame"].T_world_cam)[0] < 0.05

@@ -12,7 +12,7 @@ MODE = pose(1.0, 2.0, 0.5)
 
 def _filter(**kw) -> tuple[ParticleFilter, np.random.Generator]:
     rng = np.random.default_rng(0)
-    pf = ParticleFilter(FilterConfig(n_particles=500, **kw))
+    pf = ParticleFilter(FilterConfig(n_particles=500, **kw), np.random.default_rng(0))
     pf.initialize(*oracle_samples(MODE[None], 200, rng))
     return pf, rng
 
@@ -25,7 +25,7 @@ def _finite(result) -> bool:
 
 
 def test_step_before_initialize_raises():
-    pf = ParticleFilter(FilterConfig(n_particles=10))
+    pf = ParticleFilter(FilterConfig(n_particles=10), np.random.default_rng(0))
     R, t = oracle_samples(MODE[None], 5, np.random.default_rng(0))
     with pytest.raises(FilterError, match="initialize"):
         pf.step(None, R, t)
@@ -147,7 +147,8 @@ def test_filterpy_backend_runs_the_same_filter():
     runs = []
     for backend in ("numpy", "filterpy"):
         rng = np.random.default_rng(1)
-        pf = ParticleFilter(FilterConfig(n_particles=300, resample_backend=backend, resample_method="stratified"))
+        pf = ParticleFilter(FilterConfig(n_particles=300, resample_backend=backend, resample_method="stratified"),
+                            np.random.default_rng(0))
         pf.initialize(*oracle_samples(MODE[None], 100, rng))
         resampled = 0
         for _ in range(6):
@@ -176,7 +177,7 @@ def _switch_frame(persistence: float) -> int | None:
     rng = np.random.default_rng(5)
     # The plain KDE (mode_weight_power 1): the test is about the sample shares moving the weights.
     pf = ParticleFilter(FilterConfig(n_particles=1000, estimate_persistence=persistence, injection="none",
-                                     mode_weight_power=1.0))
+                                     mode_weight_power=1.0), np.random.default_rng(0))
     pf.initialize(*oracle_samples(np.stack([A, B]), 400, rng))
     for i in range(60):
         share_a = 0.7 if i < 3 else 0.45  # A leads for three frames, then B is a little better supported
@@ -198,77 +199,11 @@ def test_the_estimate_keeps_its_hypothesis_until_another_clearly_outweighs_it():
     assert persistent >= jumpy + 8  # ... the persistent one only once B weighs twice as much as A (19 vs 32)
 
 
-@pytest.mark.parametrize("weight", [1.0, 0.25])
-def test_injected_particles_start_at_injection_weight_relative_to_the_others(weight):
-    pf, rng = _filter(injection="constant", constant_injection=0.2, injection_weight=weight)
-    far = oracle_samples(pose(3.0, -2.0, 1.0)[None], 200, rng)  # the proposal: somewhere else entirely
-    r = pf.step(np.eye(4), *oracle_samples(MODE[None], 200, rng), *far)
-    assert r.n_injected == 100 and r.resampled
-    ps = pf.particles
-    w = ps.weights()
-    injected = np.linalg.norm(ps.t_N3 - far[1].mean(axis=0), axis=1) < 1.0
-    assert injected.sum() == 100
-    np.testing.assert_allclose(w[injected], weight * w[~injected][0], rtol=1e-9)
-    np.testing.assert_allclose(w[~injected], w[~injected][0], rtol=1e-9)
-    assert w.sum() == pytest.approx(1.0)
-
-
-def _gaussian_log_density(centre_3, sigma_m):
-    calls = []
-
-    def f(R_N33, t_N3):
-        calls.append(len(t_N3))
-        return -0.5 * np.sum((t_N3 - centre_3) ** 2, axis=1) / sigma_m ** 2
-
-    return f, calls
-
-
-def test_a_caller_density_replaces_the_kde_and_is_normalised_like_it():
-    """meas_log_density weighs the particles (the samples still feed injection): a density centred on the
-    particles gives l ~ 1 there (normalised at the frame's own samples), one far away gives exactly the floor."""
-    cfg = FilterConfig(n_particles=500)
-    rng = np.random.default_rng(0)
-    pf = ParticleFilter(cfg)
-    pf.initialize(*oracle_samples(MODE[None], 200, rng))
-    samples = oracle_samples(MODE[None], 300, rng)
-    f, calls = _gaussian_log_density(MODE[:3, 3], 0.3)
-    r = pf.step(None, *samples, meas_log_density=f)
-    assert calls == [500 + cfg.kde_n_reference]  # the particles and the reference samples in one batch
-    assert 0.7 < r.mean_likelihood ** (1 / cfg.likelihood_power) < 1.3
-    # A density that puts the image 1000 m away: every particle gets the floor, the belief does not move.
-    w = pf.weights()
-    far, _ = _gaussian_log_density(MODE[:3, 3] + 1000.0, 0.3)
-    far_samples = oracle_samples(pose(1001.0, 1002.0, 0.5)[None], 300, rng)
-    r = pf.step(None, *far_samples, meas_log_density=far)
-    assert r.mean_likelihood == pytest.approx(cfg.outlier_weight ** cfg.likelihood_power)
-    np.testing.assert_allclose(pf.weights(), w, rtol=1e-9)
-
-
-def test_a_caller_density_picks_between_two_modes():
-    rng = np.random.default_rng(2)
-    other = pose(3.0, 2.0, 0.5)
-    pf = ParticleFilter(FilterConfig(n_particles=600, injection="none"))
-    pf.initialize(*oracle_samples(np.array([MODE, other]), 400, rng))
-    f, _ = _gaussian_log_density(other[:3, 3], 0.2)
-    for _ in range(5):
-        r = pf.step(np.eye(4), *oracle_samples(np.array([MODE, other]), 300, rng), meas_log_density=f)
-    assert np.linalg.norm(r.estimate.T_world_cam[:3, 3] - other[:3, 3]) < 0.1 and r.estimate.weight > 0.9
-
-
-def test_a_caller_density_of_the_wrong_shape_or_never_finite_raises():
-    pf, rng = _filter()
-    samples = oracle_samples(MODE[None], 100, rng)
-    with pytest.raises(FilterError, match="meas_log_density: expected"):
-        pf.step(None, *samples, meas_log_density=lambda R, t: np.zeros(3))
-    with pytest.raises(FilterError, match="not finite at any reference sample"):
-        pf.step(None, *samples, meas_log_density=lambda R, t: np.full(len(t), np.nan))
-
-
 def test_injection_waits_for_an_unambiguous_frame():
     """injection_min_top_share: no particles from a frame whose samples split between look-alike modes."""
     rng = np.random.default_rng(5)
     two = np.array([pose(40.0, 0.0, 0.0), pose(41.2, 0.0, 0.0)])
-    kw = dict(injection="constant", constant_injection=0.2, injection_min_top_share=0.8, injection_gate_patience=None)
+    kw = dict(injection="constant", constant_injection=0.2, injection_min_top_share=0.8)
     pf, _ = _filter(**kw)
     r = pf.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
     assert r.n_injected == 0 and r.injection_held_back  # the largest mode holds about half of the samples
@@ -277,13 +212,3 @@ def test_injection_waits_for_an_unambiguous_frame():
     off, _ = _filter(**{**kw, "injection_min_top_share": 0.0})
     r = off.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
     assert r.n_injected == 100  # the book's rule injects from every frame
-
-
-def test_the_ambiguity_gate_gives_way_after_its_patience():
-    rng = np.random.default_rng(6)
-    two = np.array([pose(40.0, 0.0, 0.0), pose(41.2, 0.0, 0.0)])
-    pf, _ = _filter(injection="constant", constant_injection=0.2, injection_min_top_share=0.8,
-                    injection_gate_patience=2)
-    injected = [pf.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng)).n_injected
-                for _ in range(5)]
-    assert injected == [0, 0, 100, 0, 0]  # two frames held back, then one injection; the count starts again

@@ -40,7 +40,7 @@ def run_scenario(seed: int = 0, n_frames: int = N_FRAMES, **config) -> list[Fram
     world = LatticeWorld()
     T = pose(0.4, 0.3, 0.2)
     inc = unicycle_increment(0.5, 0.3, 1 / 15)
-    pf = ParticleFilter(FilterConfig(seed=seed, **config))
+    pf = ParticleFilter(FilterConfig(**config), np.random.default_rng(seed))
     out = []
     for f in range(n_frames):
         if f == KIDNAP_AT:

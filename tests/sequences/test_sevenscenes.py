@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from sequences.errors import FormatError, MissingDataError
-from sequences.geometry import invert_T, rotation_angle_deg
+from sequences.geometry import invert_T, rotation_angle
 from sequences.sevenscenes import SevenScenesSequence
 from tests.sequences._helpers import KITCHEN, H, W, make_sevenscenes, require, tiny_image
 
@@ -28,7 +28,7 @@ def test_kitchen_consecutive_frames_are_millimetres_apart(kitchen):
     poses = kitchen.poses_N44[:500]  # seq-01 only: no boundary
     rel = invert_T(poses[:-1]) @ poses[1:]
     steps_mm = np.linalg.norm(rel[:, :3, 3], axis=1) * 1000
-    angles = np.array([rotation_angle_deg(R) for R in rel[:, :3, :3]])
+    angles = np.degrees(rotation_angle(rel[:, :3, :3]))
     # Measured: median 7.9 mm and 0.41 deg per frame, at most 36 mm and 1.4 deg (data README: ~7 mm, ~1.5 deg).
     assert 3 < np.median(steps_mm) < 15, np.median(steps_mm)
     assert 0.1 < np.median(angles) < 3.0, np.median(angles)

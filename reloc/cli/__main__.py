@@ -1,0 +1,5 @@
+import sys
+
+from reloc.cli import main
+
+sys.exit(main())

@@ -1,0 +1,83 @@
+"""`reloc localize`: run the CVAE-seeded particle filter over a sequence; write JSON, .rrd, TUM, figure."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    from reloc.cli.args import add_sampling_args
+    from reloc.visualization.recording import add_rerun_args
+
+    p = sub.add_parser("localize", help="particle-filter localization over a sequence")
+    p.add_argument("--checkpoint", required=True,
+                   help="a trained model, or 'oracle' (a synthetic sequence's exact posterior, for testing)")
+    p.add_argument("--sequence", required=True,
+                   help="any readable sequence, or synthetic:ceiling?layout_seed=0&frames=300&seed=3&kidnap_at=150")
+    p.add_argument("--rrd", type=Path, default=None, help="write a Rerun recording here")
+    p.add_argument("--json", type=Path, default=None, help="write the metrics JSON here")
+    p.add_argument("--tum", type=Path, default=None, help="write the estimated trajectory (TUM format) here")
+    p.add_argument("--figure", type=Path, default=None, help="write the summary figure (PNG) here")
+    p.add_argument("--particles", type=int, default=2000)
+    p.add_argument("--filter-config", type=Path, default=None,
+                   help="YAML of FilterConfig overrides (e.g. outlier_weight: 0.15; --particles wins)")
+    p.add_argument("--samples", type=int, default=1000, help="posterior samples per frame (M)")
+    p.add_argument("--proposal", choices=["cvae", "uniform"], default="cvae")
+    p.add_argument("--injection", choices=["augmented", "constant", "none"], default="augmented")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=None, help="only the first N frames")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    add_sampling_args(p)
+    p.add_argument("--no-progress", action="store_true")
+    add_rerun_args(p)
+    return p
+
+
+def run(args) -> int:
+    from reloc.cli.args import filter_config
+    from reloc.localization.pipeline import LocalizeConfig, localize, log_scene, write_outputs
+    from reloc.localization.sources import open_localize_sequence, open_sample_source
+    from reloc.visualization.recording import make_recorder_from_args
+
+    seq = open_localize_sequence(args.sequence)
+    cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, seed=args.seed,
+                         importance_factor=args.importance_factor, filter=filter_config(args, injection=args.injection))
+    samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
+                                    precision=args.precision, importance_factor=cfg.importance_factor)
+    cfg.importance_factor = getattr(samples, "importance_factor", 1)  # the setting used, in the outputs
+    recorder = make_recorder_from_args(args, recording_name=seq.name)
+    with recorder:
+        log_scene(recorder, seq)
+        result = localize(seq, samples, cfg, recorder=recorder, progress=not args.no_progress,
+                          max_frames=args.frames)
+        recorder.wait_while_serving()
+    write_outputs(result, cfg, json_path=args.json, tum_path=args.tum, figure_path=args.figure,
+                  extra_config={"checkpoint": args.checkpoint, "sequence": args.sequence}, checkpoint=args.checkpoint)
+    print_summary(result.metrics)
+    return 0
+
+
+def _fmt(v, spec=".3f"):
+    return "-" if v is None else format(v, spec)
+
+
+def print_summary(m: dict) -> None:
+    rows = [
+        ("frames", str(m["frames"])),
+        ("converged at frame", _fmt(m["converged_frame"], "d")),
+        ("kidnappings", ", ".join(map(str, m["kidnap_frames"])) or "-"),
+        ("recovery (frames)", ", ".join(_fmt(r, "d") for r in m["recovery_frames"]) or "-"),
+        ("ATE RMSE after convergence (m)", _fmt(m["ate_rmse_m"])),
+        ("median error filter (m / deg)",
+         f"{_fmt(m['median_translation_m'])} / {_fmt(m['median_rotation_deg'], '.2f')}"),
+        ("median error single image (m / deg)",
+         f"{_fmt(m['single_frame_median_translation_m'])} / {_fmt(m['single_frame_median_rotation_deg'], '.2f')}"),
+        ("localized fraction", _fmt(m["localized_fraction"])),
+        ("re-injection held back (frames, longest run)",
+         f"{m['injection_held_back_frames']}, {m['longest_held_back_run']}"),
+        ("ms per frame", _fmt(1e3 * m["seconds_per_frame"], ".1f")),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}")

@@ -1,0 +1,1 @@
+"""Scoring posteriors: recall, point-estimate errors, mode coverage and precision, trajectory metrics."""

@@ -1,0 +1,1 @@
+"""Drawing pose samples from a trained posterior."""

@@ -1,0 +1,1 @@
+"""Localization over sequences: the pipeline (sequence -> samples -> filter -> metrics), sources, experiments."""

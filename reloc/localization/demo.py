@@ -1,0 +1,127 @@
+"""The demo: a kidnapped robot under a repetitive ceiling, localized by the CVAE-seeded particle filter.
+
+By default it runs the checkpoint shipped with the package (``reloc/assets/demo_ceiling.pt``: the ``demo`` recipe,
+trained by ``reloc train``; its provenance is in ``demo_ceiling.json`` beside it). ``retrain=True`` trains the
+same recipe from scratch instead, cached under ``<out>/cache`` by a hash of its config, so a second run skips
+training. Everything after the model is deterministic from :class:`DemoConfig`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+from reloc.config import ModelConfig, SampleConfig, TrainConfig, load_recipe
+from reloc.errors import InputError
+from reloc.localization.pipeline import LocalizeConfig
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
+SHIPPED_CHECKPOINT = ASSETS / "demo_ceiling.pt"
+SHIPPED_PROVENANCE = ASSETS / "demo_ceiling.json"
+
+
+@dataclass
+class DemoConfig:
+    scene: str = "ceiling"
+    layout_seed: int = 0
+    recipe: str = "demo"  # what ``retrain`` trains (the shipped checkpoint was trained with it)
+    # With ``retrain``: TrainConfig fields replaced on the recipe's (e.g. {"iters": 50} for a smoke test).
+    train_overrides: dict = field(default_factory=dict)
+    sequence_seed: int = 2024  # the test sequence (never used for training or tuning)
+    frames: int = 300
+    kidnap_at: int = 150
+    # The single-image evaluation: the held-out views of `reloc evaluate` (synthetic:ceiling?n=200&seed=1000),
+    # so that the demo prints the figures the README reports for its checkpoint.
+    eval_views: int = 200
+    eval_seed: int = 1000
+    seed: int = 0
+    localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+
+    def data_spec(self) -> str:
+        return f"synthetic:{self.scene}?layout_seed={self.layout_seed}"
+
+    def configs(self) -> tuple[ModelConfig, TrainConfig, SampleConfig]:
+        recipe = load_recipe(self.recipe)
+        return recipe.model, replace(recipe.train, seed=self.seed, **self.train_overrides), recipe.sample
+
+    def cache_key(self) -> str:
+        model, train, sample = self.configs()
+        blob = json.dumps({"data": self.data_spec(), "model": asdict(model), "train": asdict(train),
+                           "sample": asdict(sample)}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def shipped_provenance() -> dict:
+    """What the shipped checkpoint is: its command, commit, CPU, training time and measured figures."""
+    try:
+        return json.loads(SHIPPED_PROVENANCE.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{SHIPPED_PROVENANCE}: cannot read the shipped checkpoint's provenance ({exc})") from exc
+
+
+def run_demo(out: str | Path, cfg: DemoConfig | None = None, *, device: str = "auto", retrain: bool = False,
+             progress: bool = True, recorder_kwargs: dict | None = None) -> dict:
+    from reloc.device import resolve_device
+    from reloc.evaluation.evaluate import evaluate, protocol_gamma
+    from reloc.localization.pipeline import SampleSource, localize, log_scene, write_outputs
+    from reloc.models.checkpoint import load_checkpoint, read_checkpoint
+    from reloc.outputs import provenance, write_json
+    from reloc.training.train import train
+    from reloc.visualization.recording import make_recorder
+    from sequences.synthetic import make_scene
+
+    cfg = cfg or DemoConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dev = resolve_device(device)
+    t0 = time.perf_counter()
+    trained = False
+    if retrain:
+        ckpt = out / "cache" / f"cvae-{cfg.scene}-{cfg.cache_key()}.pt"
+        model_cfg, train_cfg, sample_cfg = cfg.configs()
+        done = read_checkpoint(ckpt)["iteration"] if ckpt.exists() else 0
+        if done < train_cfg.iters + train_cfg.critic_iters:  # an interrupted run continues where it stopped
+            train([cfg.data_spec()], ckpt, model_cfg, train_cfg, sample_cfg, device=dev, resume=done > 0,
+                  progress=progress)
+            trained = True
+    else:
+        ckpt = SHIPPED_CHECKPOINT
+        if not ckpt.is_file():
+            raise InputError(f"{ckpt}: the shipped demo checkpoint is missing; reinstall the package or run "
+                             "`reloc demo --retrain`")
+    train_s = time.perf_counter() - t0
+    model = load_checkpoint(ckpt, dev)
+
+    scene = make_scene(cfg.scene, layout_seed=cfg.layout_seed)
+    held_out = scene.training_set(cfg.eval_views, seed=cfg.eval_seed)
+    single = evaluate(model, held_out, n=cfg.localize.n_samples, gamma=protocol_gamma(held_out), seed=cfg.seed)
+
+    seq = scene.sequence(cfg.frames, seed=cfg.sequence_seed, kidnap_at=cfg.kidnap_at)
+    samples = SampleSource(model, cfg.localize.n_samples, seed=cfg.seed,
+                           importance_factor=cfg.localize.importance_factor)
+    lcfg = replace(cfg.localize, importance_factor=samples.importance_factor)  # the setting used, in the outputs
+    t1 = time.perf_counter()
+    with make_recorder(out / "demo.rrd", recording_name="cvae-reloc demo", **(recorder_kwargs or {})) as rec:
+        log_scene(rec, seq)
+        result = localize(seq, samples, lcfg, recorder=rec, progress=progress)
+        rec.wait_while_serving()
+    localize_s = time.perf_counter() - t1
+    write_outputs(result, lcfg, json_path=out / "demo.json", tum_path=out / "demo.tum",
+                  figure_path=out / "demo.png", extra_config={"demo": asdict(cfg), "checkpoint": str(ckpt)},
+                  checkpoint=ckpt)
+    summary = {
+        "checkpoint": str(ckpt),
+        "shipped": not retrain,
+        "trained_now": trained,
+        "train_seconds": train_s if trained else None,
+        "localize_seconds": localize_s,
+        "importance_factor": samples.importance_factor,
+        "single_image": single.to_dict(),
+        "filter": {k: v for k, v in result.metrics.items() if k != "per_frame"},
+        "provenance": provenance(ckpt),
+    }
+    write_json(out / "demo_summary.json", summary)
+    return summary

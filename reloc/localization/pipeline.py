@@ -1,0 +1,293 @@
+"""The localization pipeline: sequence -> pose posterior samples -> particle filter -> metrics and recording.
+
+This module wires the packages together; it holds no algorithm of its own. The pose posterior (the CVAE or
+a baseline) is hidden behind a ``SampleSource`` (frame -> pose samples as arrays), which is all the filter
+ever sees. Samples are cached per frame so the proposal baselines of ``reloc kidnap`` run on the very same
+measurements.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from filter import FilterConfig, ParticleFilter, uniform_poses
+from filter.se3 import chordal_mean
+from reloc.errors import InputError
+from reloc.evaluation.trajectory import pose_errors, sequence_metrics
+from reloc.outputs import provenance, write_json
+from reloc.visualization.recording import FrameLog, NullRecorder
+from sequences.base import Frame, Sequence
+from sequences.tum import write_tum
+
+PROPOSALS = ("cvae", "uniform")
+
+
+@dataclass
+class LocalizeConfig:
+    n_samples: int = 1000  # M: posterior samples drawn per frame (measurement and proposal)
+    # > 1: resample that many times the samples with the importance critic (reloc.inference.sampling);
+    # None: the checkpoint's own setting
+    importance_factor: int | None = None
+    proposal: str = "cvae"  # where seeds and re-injected particles come from: "cvae" | "uniform"
+    seed: int = 0  # seeds the filter, the uniform proposal and the posterior's latents
+    uniform_rotation: str = "yaw"  # uniform proposal: yaw about world z ("yaw") or any rotation ("full")
+    hold_frames: int = 20  # convergence / recovery: error under the thresholds for this many frames
+    t_thresh_m: float = 0.3
+    r_thresh_deg: float = 20.0
+    filter: FilterConfig = field(default_factory=FilterConfig)
+
+    def __post_init__(self):
+        if self.proposal not in PROPOSALS:
+            raise InputError(f"proposal must be one of {PROPOSALS}, got {self.proposal!r}")
+        if isinstance(self.filter, dict):
+            self.filter = FilterConfig(**self.filter)
+
+    def filter_config(self) -> FilterConfig:
+        cfg = self.filter
+        if self.proposal == "uniform":  # uniform samples are ambiguous by design: the gate is for posteriors
+            cfg = replace(cfg, injection_min_top_share=0.0)
+        return cfg
+
+
+class SampleSource:
+    """Pose samples of a frame's image from a posterior model, cached by frame index."""
+
+    def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = True,
+                 importance_factor: int | None = None):
+        # torch-heavy; imported here: the filter path stays light
+        from reloc.inference.sampling import importance_factor_for
+
+        self.model = model
+        self.n = n
+        self.precision = precision
+        self.importance_factor = importance_factor_for(model, importance_factor)  # None: the checkpoint's
+        device = next(model.parameters()).device
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = {} if cache else None
+        self._last: tuple[int, tuple] | None = None
+
+    def __call__(self, index: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        if self._cache is not None and index in self._cache:
+            return self._cache[index]
+        if self._last is not None and self._last[0] == index:
+            return self._last[1]
+        from reloc.inference.sampling import prepare_images, sample_tensors
+
+        x = prepare_images(frame.image, self.model.config, self.generator.device)
+        R, t = sample_tensors(self.model, x, self.n, precision=self.precision, generator=self.generator,
+                              importance_factor=self.importance_factor)
+        entry = (R[0].cpu().double().numpy(), t[0].cpu().double().numpy())
+        if self._cache is not None:
+            self._cache[index] = entry
+        self._last = (index, entry)
+        return entry
+
+
+class OracleSamples:
+    """Samples from a synthetic frame's exact posterior: its true modes, equally weighted, plus small noise.
+
+    What a perfect single-image posterior would give; used to test the filter and pipeline without a model.
+    """
+
+    def __init__(self, n: int, *, seed: int = 0, sigma_t_m: float = 0.03, sigma_r_deg: float = 2.0):
+        from scipy.spatial.transform import Rotation
+
+        self._Rotation = Rotation
+        self.n, self.sigma_t, self.sigma_r = n, sigma_t_m, np.radians(sigma_r_deg)
+        self.rng = np.random.default_rng([seed, 17])
+
+    def __call__(self, index: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        if frame.true_modes_N44 is None:
+            raise InputError(f"frame {index}: the oracle posterior needs a synthetic sequence with true modes")
+        modes = frame.true_modes_N44
+        k = self.rng.integers(0, len(modes), self.n)
+        dR = self._Rotation.from_rotvec(self.rng.normal(0, self.sigma_r, (self.n, 3))).as_matrix()
+        R = modes[k, :3, :3] @ dR
+        t = modes[k, :3, 3] + self.rng.normal(0, self.sigma_t, (self.n, 3))
+        return R, t
+
+
+@dataclass
+class LocalizeResult:
+    metrics: dict  # the JSON of `reloc localize`
+    timestamps_N: np.ndarray
+    T_est_N44: np.ndarray  # NaN rows where the filter had no estimate
+    T_gt_N44: np.ndarray
+    snapshots: dict[int, tuple[np.ndarray, np.ndarray]]  # frame -> (particles_t_N3, weights_N)
+    events: list[tuple[int, str]]
+    seconds_per_frame: float
+
+
+def scene_box(seq: Sequence) -> tuple[np.ndarray, np.ndarray]:
+    """The box a uniform proposal draws positions from: the scene's room, else the ground truth's extent.
+
+    The second case stands in for the map a robot's global localization knows (AMCL spreads particles
+    over the free space of its map).
+    """
+    scene = getattr(seq, "scene", None)
+    if scene is not None:
+        return np.asarray(scene.bounds_lo_3, float), np.asarray(scene.bounds_hi_3, float)
+    t = seq.poses_N44[:, :3, 3]
+    return t.min(0), t.max(0)
+
+
+def _mean_pose(R_M33: np.ndarray, t_M3: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = chordal_mean(R_M33)
+    T[:3, 3] = t_M3.mean(0)
+    return T
+
+
+def log_scene(recorder, seq) -> None:
+    """The static scene: the ceiling's texture when the sequence is synthetic, else the ground-truth track."""
+    scene = getattr(seq, "scene", None)
+    if scene is not None and hasattr(scene, "texture_for_display"):
+        texture, rect, z = scene.texture_for_display()
+        recorder.log_scene(texture_rgb=texture, texture_rect_xy=rect, texture_z_m=z,
+                           camera_bounds_lo_3=scene.bounds_lo_3, camera_bounds_hi_3=scene.bounds_hi_3)
+    else:
+        recorder.log_scene(points_N3=seq.poses_N44[:, :3, 3])
+
+
+def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np.ndarray]],
+             cfg: LocalizeConfig, *, recorder=None, box: tuple[np.ndarray, np.ndarray] | None = None,
+             progress: bool = True, max_frames: int | None = None, snapshot_every: int | None = None
+             ) -> LocalizeResult:
+    """Run the particle filter over ``seq`` with ``samples(i, frame) -> (R_M33, t_M3)`` as its measurement."""
+    import time
+
+    recorder = recorder or NullRecorder()
+    n = len(seq) if max_frames is None else min(len(seq), max_frames)
+    if n == 0:
+        raise InputError(f"{seq.name}: the sequence has no frames")
+    fcfg = cfg.filter_config()
+    pf = ParticleFilter(fcfg, rng=np.random.default_rng([cfg.seed, 11]))
+    uniform_rng = np.random.default_rng([cfg.seed, 13])
+    lo, hi = box if box is not None else scene_box(seq)
+
+    def uniform(m: int):
+        return uniform_poses(m, uniform_rng, lo, hi, rotation=cfg.uniform_rotation)
+
+    T_est = np.full((n, 4, 4), np.nan)
+    T_gt = seq.poses_N44[:n].copy()
+    T_single = np.full((n, 4, 4), np.nan)
+    stamps = np.zeros(n)
+    per_frame: list[dict] = []
+    events: list[tuple[int, str]] = []
+    snapshots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    kidnaps: list[int] = []
+    was_converged = False
+    snap_every = snapshot_every or max(1, n // 6)
+    elapsed = 0.0
+    for i in tqdm(range(n), desc=f"localize {seq.name}", unit="frame", disable=not progress):
+        frame = seq[i]
+        stamps[i] = frame.timestamp
+        t0 = time.perf_counter()
+        R_s, t_s = samples(i, frame)
+        frame_events: list[str] = []
+        if frame.kidnapped:
+            kidnaps.append(i)
+            frame_events.append("kidnapped (ground truth: the robot was carried away)")
+        if not pf.initialized:
+            pf.initialize(*((R_s, t_s) if cfg.proposal == "cvae" else uniform(fcfg.n_particles)))
+            frame_events.append(f"seeded {fcfg.n_particles} particles from the {cfg.proposal} proposal")
+            odo = None
+        else:
+            odo = frame.T_prev_cur
+        prop = (None, None)
+        if fcfg.injection != "none":
+            prop = (R_s, t_s) if cfg.proposal == "cvae" else uniform(len(R_s))
+        res = pf.step(odo, R_s, t_s, *prop)
+        elapsed += time.perf_counter() - t0
+        T_est[i] = res.estimate.T_world_cam
+        T_single[i] = _mean_pose(R_s, t_s)
+        t_err, r_err = (float(v[0]) for v in pose_errors(T_est[i:i + 1], T_gt[i:i + 1]))
+        if res.n_injected > 0:
+            frame_events.append(f"re-injection: {res.n_injected} particles from the {cfg.proposal} proposal")
+        if res.injection_held_back:
+            frame_events.append("re-injection held back: the view is ambiguous (ambiguity gate)")
+        if res.converged and not was_converged:
+            frame_events.append("converged")
+        if was_converged and not res.converged:
+            frame_events.append("lost: the belief spread out")
+        was_converged = res.converged
+        events += [(i, e) for e in frame_events]
+        ps = pf.particles
+        weights = pf.weights()
+        if i % snap_every == 0 or frame.kidnapped:
+            snapshots[i] = (ps.t_N3.copy(), weights.copy())
+        w_ratio = res.w_fast / res.w_slow if res.w_slow and res.w_fast is not None else None
+        per_frame.append({"t_err_m": t_err, "r_err_deg": r_err, "n_hypotheses": int(res.n_hypotheses),
+                          "converged": bool(res.converged), "ess": float(res.ess),
+                          "n_injected": int(res.n_injected), "injection_held_back": bool(res.injection_held_back),
+                          "top_weight": float(res.estimate.weight)})
+        recorder.log_frame(FrameLog(
+            index=i, timestamp=frame.timestamp, image=frame.image, intrinsics=frame.intrinsics,
+            T_world_cam_gt=frame.T_world_cam, T_world_cam_est=res.estimate.T_world_cam,
+            samples_t_M3=t_s, particles_t_N3=ps.t_N3, particles_w_N=weights,
+            hypotheses=[(h.T_world_cam, h.weight) for h in res.hypotheses],
+            t_err_m=t_err, r_err_deg=r_err, ess=res.ess, n_hypotheses=res.n_hypotheses, w_ratio=w_ratio,
+            n_injected=res.n_injected, events=frame_events))
+    t_err_N, r_err_N = pose_errors(T_est, T_gt)
+    s_t_N, s_r_N = pose_errors(T_single, T_gt)
+    metrics = sequence_metrics(t_err_N, r_err_N, kidnaps, t_thresh_m=cfg.t_thresh_m,
+                               r_thresh_deg=cfg.r_thresh_deg, hold=cfg.hold_frames)
+    after = np.zeros(n, bool)
+    if metrics["converged_frame"] is not None:
+        after[metrics["converged_frame"]:] = True
+    metrics.update({
+        "sequence": seq.name,
+        "proposal": cfg.proposal,
+        "injection": fcfg.injection,
+        "particles": fcfg.n_particles,
+        "samples_per_frame": cfg.n_samples,
+        # The single-image posterior alone (mean of its samples), on the same frames, for comparison.
+        "single_frame_median_translation_m": float(np.median(s_t_N)),
+        "single_frame_median_rotation_deg": float(np.median(s_r_N)),
+        "single_frame_median_translation_after_convergence_m": (
+            float(np.median(s_t_N[after])) if after.any() else None),
+        "seconds_per_frame": elapsed / n,
+        # Frames on which the ambiguity gate held re-injection back, and the longest run of them: a long run
+        # means the filter wanted to relocalise and no view was unambiguous enough (FilterConfig).
+        "injection_held_back_frames": int(sum(r["injection_held_back"] for r in per_frame)),
+        "longest_held_back_run": longest_run([r["injection_held_back"] for r in per_frame]),
+        "per_frame": per_frame,
+    })
+    for row, st, sr in zip(per_frame, s_t_N, s_r_N, strict=True):
+        row["single_frame_t_err_m"], row["single_frame_r_err_deg"] = float(st), float(sr)
+    return LocalizeResult(metrics, stamps, T_est, T_gt, snapshots, events, elapsed / n)
+
+
+def longest_run(flags) -> int:
+    """Length of the longest run of consecutive true values."""
+    best = cur = 0
+    for f in flags:
+        cur = cur + 1 if f else 0
+        best = max(best, cur)
+    return best
+
+
+def write_outputs(result: LocalizeResult, cfg: LocalizeConfig, *, json_path=None, tum_path=None,
+                  figure_path=None, extra_config: dict | None = None, checkpoint=None) -> None:
+    """The run's JSON, its config beside it, the TUM trajectory and the summary figure."""
+    if json_path is not None:
+        write_json(json_path, result.metrics)
+        write_json(Path(json_path).with_suffix(".config.json"), {"localize": asdict(cfg), **(extra_config or {}),
+                                                                 "provenance": provenance(checkpoint)})
+    if tum_path is not None:
+        ok = np.all(np.isfinite(result.T_est_N44), axis=(1, 2))
+        write_tum(tum_path, result.timestamps_N[ok], result.T_est_N44[ok])
+    if figure_path is not None:
+        from reloc.visualization.figures import summary_figure
+
+        pf = result.metrics["per_frame"]
+        summary_figure(figure_path, result.T_gt_N44[:, :3, 3], result.T_est_N44[:, :3, 3],
+                       np.array([r["t_err_m"] for r in pf]), np.array([r["r_err_deg"] for r in pf]),
+                       result.snapshots, result.events, title=f"{result.metrics['sequence']}: "
+                       f"{result.metrics['proposal']} proposal, {result.metrics['injection']} injection")

@@ -1,0 +1,158 @@
+"""Checkpoints: everything needed to rebuild a model (and to resume its training) from the file alone.
+
+A checkpoint is a ``torch.save`` dict: ``format``, ``format_version``, ``method``, ``model_config``,
+``train_config``, ``sample_config`` (how it samples by default), ``normalization`` (plain numbers),
+``model_state``, and for resuming ``optimizer_state``,
+``iteration``, ``rng`` (every generator's state), ``history`` (logged losses and validation recalls);
+plus ``inference_precision`` (the bf16 decision, see reloc.inference.sampling) and ``data`` (the training specs).
+It is written atomically, with the configuration also as YAML beside it (``CKPT.yaml``).
+Loading uses ``weights_only=True``: a checkpoint can hold tensors and plain data, never code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import yaml
+
+from reloc.config import ModelConfig, SampleConfig, TrainConfig, from_dict, to_dict
+from reloc.errors import CheckpointError, RelocError
+from reloc.models import METHODS, build_model
+from reloc.models.base import PoseNormalization, PosePosterior
+from sequences.atomic import atomic_output
+
+FORMAT = "cvae-reloc-checkpoint"
+FORMAT_VERSION = 1
+
+
+def yaml_path(path: str | Path) -> Path:
+    path = Path(path)
+    return path.with_name(path.name + ".yaml")
+
+
+def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConfig,
+                    sample_cfg: SampleConfig | None = None, *, iteration: int,
+                    optimizer: torch.optim.Optimizer | None = None, rng: dict | None = None,
+                    history: dict | None = None, data: list[str] | None = None,
+                    inference_precision: str = "fp32") -> Path:
+    """Write ``path`` (and ``path.yaml`` with the configuration) atomically."""
+    path = Path(path)
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "method": model.method,
+        "model_config": to_dict(model.config),
+        "train_config": to_dict(train_cfg),
+        "sample_config": to_dict(sample_cfg or SampleConfig()),
+        "normalization": model.normalization.to_dict(),
+        "inference_precision": inference_precision,
+        "iteration": int(iteration),
+        "data": list(data or []),
+    }
+    payload = dict(meta, model_state={k: v.detach().cpu() for k, v in model.state_dict().items()},
+                   optimizer_state=optimizer.state_dict() if optimizer is not None else None,
+                   rng=rng or {}, history=history or {})
+    with atomic_output(path) as tmp:
+        torch.save(payload, tmp)
+    with atomic_output(yaml_path(path)) as tmp:
+        tmp.write_text(yaml.safe_dump(meta, sort_keys=False))
+    return path
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """Load and check a checkpoint file; CheckpointError says what is wrong with it."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises zip, pickle and unpickler errors of many kinds for a bad file
+        raise CheckpointError(f"{path}: not a torch checkpoint ({type(exc).__name__})") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a cvae-reloc checkpoint (no format field {FORMAT!r})")
+    version = ckpt.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"{path} [format_version]: checkpoint has version {version!r}, this code reads "
+                              f"version {FORMAT_VERSION}; retrain or use a matching release")
+    missing = [k for k in ("method", "model_config", "train_config", "normalization", "model_state")
+               if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint lacks field(s) {', '.join(missing)}")
+    if ckpt["method"] not in METHODS:
+        raise CheckpointError(f"{path} [method]: unknown method {ckpt['method']!r}; this code knows "
+                              f"{', '.join(sorted(METHODS))}")
+    return ckpt
+
+
+# Training options removed after their experiments lost (docs/experiments/README.md). A checkpoint that holds one
+# at the value that meant "off" loads as before; any other value is refused, naming the commit that has it.
+RETIRED_TRAIN_FIELDS = {"beta_end": None, "kl_free_nats_per_dim": 0.0, "prior_wta_weight": 0.0,
+                        "fragment_fraction": 0.0}
+# Without effect on the result: prior_wta_samples while prior_wta_weight is off; prefetch gave the same batches.
+RETIRED_ANY_VALUE = {"prior_wta_samples", "prefetch"}
+RETIRED_AT = "9be9cc4"
+
+
+def without_retired(train_config, path: str | Path):
+    if not isinstance(train_config, dict):
+        return train_config  # from_dict says what is wrong with it
+    kept = dict(train_config)
+    for name, off in RETIRED_TRAIN_FIELDS.items():
+        if name in kept and kept.pop(name) != off:
+            raise CheckpointError(f"{path} [train_config.{name}]: trained with the retired option {name} = "
+                                  f"{train_config[name]!r}; load it with commit {RETIRED_AT} or earlier")
+    for name in RETIRED_ANY_VALUE:
+        kept.pop(name, None)
+    return kept
+
+
+def configs_from(ckpt: dict, path: str | Path) -> tuple[ModelConfig, TrainConfig, PoseNormalization]:
+    try:
+        model_cfg = from_dict(ModelConfig, ckpt["model_config"], f"{path} [model_config]")
+        model_cfg.validate(f"{path} [model_config]")
+        train_cfg = from_dict(TrainConfig, without_retired(ckpt["train_config"], path), f"{path} [train_config]")
+    except RelocError as exc:
+        raise CheckpointError(f"incompatible config: {exc}") from exc
+    return model_cfg, train_cfg, PoseNormalization.from_dict(ckpt["normalization"], f"{path} [normalization]")
+
+
+def sample_config_from(ckpt: dict, path: str | Path) -> SampleConfig:
+    """The checkpoint's sampling defaults (plain sampling where it stores none)."""
+    try:
+        cfg = from_dict(SampleConfig, ckpt.get("sample_config") or {}, f"{path} [sample_config]")
+        cfg.validate(f"{path} [sample_config]")
+    except RelocError as exc:
+        raise CheckpointError(f"incompatible config: {exc}") from exc
+    return cfg
+
+
+def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
+    model_cfg, train_cfg, normalization = configs_from(ckpt, path)
+    model = build_model(ckpt["method"], model_cfg, normalization)
+    try:
+        model.load_state_dict(ckpt["model_state"], strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
+        raise CheckpointError(f"{path} [model_state]: weights do not fit the stored model config ({first})") \
+            from exc
+    model.inference_precision = ckpt.get("inference_precision", "fp32")
+    model.data_specs = list(ckpt.get("data", []))  # what it was trained on (e.g. a synthetic scene's spec)
+    model.sample_config = sample_config_from(ckpt, path)
+    model.train_config = train_cfg  # how it was trained (benchmarks/fit_critic.py continues from it)
+    return model
+
+
+def load_checkpoint(path: str | Path, device: torch.device | str = "cpu") -> PosePosterior:
+    """Rebuild the model stored in ``path`` from the file alone, in eval mode on ``device``."""
+    return model_from(read_checkpoint(path), path).to(device).eval()
+
+
+def export_inference(src: str | Path, dst: str | Path) -> Path:
+    """A copy of checkpoint ``src`` with what inference needs only: configs, normalisation and weights (no
+    optimiser state, generator states or history), in the same format (it loads like any checkpoint, and cannot
+    be resumed). Retired training options are dropped on the way, as at every load."""
+    ckpt = read_checkpoint(src)
+    model = model_from(ckpt, src)
+    return save_checkpoint(dst, model, model.train_config, model.sample_config, iteration=int(ckpt.get("iteration", 0)),
+                           data=model.data_specs, inference_precision=model.inference_precision)

@@ -1,0 +1,1 @@
+"""Training a pose posterior: batches, the loop, the critic stage, exact resume, DDP."""

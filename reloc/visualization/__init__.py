@@ -1,0 +1,1 @@
+"""What a person looks at: Rerun recordings, summary figures, posterior plots."""

@@ -1,0 +1,674 @@
+"""Rerun recordings of localization runs: a ``FrameLog`` per frame in, an ``.rrd`` file or a live viewer out.
+
+The pipeline builds a ``FrameLog`` (plain numpy data, no rerun types) per frame and hands it to a recorder
+from ``make_recorder``. With recording off that recorder is a ``NullRecorder`` whose methods do nothing, so
+the pipeline never branches on "is recording on".
+
+Entities (all under a dedicated ``rr.RecordingStream``, never the global one):
+
+- static: ``world`` (view coordinates), ``world/axes``, ``world/scene/ceiling`` (textured mesh) or
+  ``world/scene/points``;
+- per frame, on the ``frame`` (sequence) and ``time`` timelines: ``world/gt_camera`` (Transform3D),
+  ``world/gt_camera/image`` (Pinhole + JPEG EncodedImage), ``world/est_camera`` (Transform3D),
+  ``world/est_camera/frustum`` (Pinhole), ``world/gt_trajectory``, ``world/est_trajectory`` (LineStrips3D),
+  ``world/samples``, ``world/particles`` (Points3D), ``world/hypotheses`` (Arrows3D), ``plots/<scalar>``
+  (Scalars), ``events`` (TextLog).
+
+A state entity whose value is None in a frame (no estimate yet, no particles, ...) is cleared at that frame,
+so the viewer never shows a stale estimate as if it were current.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import re
+import socket
+import sys
+import time
+import urllib.parse
+import uuid
+import weakref
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from reloc.errors import RelocError
+from sequences.atomic import atomic_output
+from sequences.base import Intrinsics
+
+DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+# Scalar fields of FrameLog, each plotted as plots/<name>.
+SCALAR_NAMES = ("t_err_m", "r_err_deg", "ess", "n_hypotheses", "w_ratio", "n_injected")
+
+# Event kind (first word of an event string, see event_kind) -> TextLog level; anything else is INFO.
+EVENT_LEVELS = {
+    "kidnapped": "WARN",
+    "lost": "WARN",
+    "converged": "INFO",
+    "re-injection": "DEBUG",
+    "reinjection": "DEBUG",
+}
+
+GT_COLOR = (40, 200, 80)
+EST_COLOR = (230, 60, 200)
+SAMPLE_COLOR = (255, 150, 30)
+AXIS_COLORS = ((230, 50, 50), (50, 200, 50), (60, 110, 255))  # x red, y green, z blue
+
+
+def _ui(radius_px: float) -> float:
+    """A radius in screen pixels: rerun reads negative radii as UI points."""
+    return -abs(float(radius_px))
+
+
+def _packed_rgba(rgb_N3) -> np.ndarray:
+    """RGB 0-255 -> rerun's packed 0xRRGGBBAA uint32: skips the SDK's per-call colour conversion."""
+    rgb = np.asarray(rgb_N3, np.uint32).reshape(-1, 3)
+    return (rgb[:, 0] << 24) | (rgb[:, 1] << 16) | (rgb[:, 2] << 8) | np.uint32(255)
+
+
+_SAMPLE_RGBA = int(_packed_rgba(SAMPLE_COLOR)[0])
+
+
+def event_kind(text: str) -> str:
+    """The event's name: its first word, lower case ("re-injection: 50 particles" -> "re-injection")."""
+    m = re.match(r"\s*([\w-]+)", text)
+    return m.group(1).lower() if m else ""
+
+
+class RecordingError(RelocError):
+    """A recording cannot be written or a FrameLog / scene input is unusable."""
+
+
+@dataclass
+class FrameLog:
+    """Everything the recorder shows for one frame; plain numpy, the contract between pipeline and recorder.
+
+    Every optional field may be None (or empty) when the pipeline has no value for this frame.
+    """
+
+    index: int  # frame index: the `frame` sequence timeline
+    timestamp: float  # seconds: the `time` timeline
+    image: np.ndarray | None  # uint8 (H, W, 3), RGB
+    intrinsics: Intrinsics
+    T_world_cam_gt: np.ndarray | None = None  # (4, 4) ground-truth camera-to-world (OpenCV camera axes)
+    T_world_cam_est: np.ndarray | None = None  # (4, 4) the filter's estimate, camera-to-world
+    samples_t_M3: np.ndarray | None = None  # CVAE sample camera positions in the world
+    particles_t_N3: np.ndarray | None = None  # particle camera positions in the world
+    particles_w_N: np.ndarray | None = None  # particle weights (any positive scale)
+    hypotheses: list[tuple[np.ndarray, float]] = field(default_factory=list)  # (T_world_cam 4x4, weight)
+    t_err_m: float | None = None
+    r_err_deg: float | None = None
+    ess: float | None = None
+    n_hypotheses: float | None = None
+    w_ratio: float | None = None  # w_fast / w_slow of the augmented MCL
+    n_injected: float | None = None
+    events: list[str] = field(default_factory=list)  # e.g. "kidnapped", "converged", "re-injection: 50"
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    jpeg_quality: int = 90  # camera images are stored as JPEG of this quality (0-100)
+    frustum_depth_m: float = 0.25  # distance of the drawn image plane from the camera centre
+    # Point and line sizes in screen pixels (rerun "UI points"): visible at any zoom and scene size.
+    sample_radius_px: float = 2.5  # radius of a CVAE sample point
+    particle_radius_px: float = 1.5  # radius of a particle point
+    line_radius_px: float = 1.25  # half-width of trajectory lines and hypothesis arrows
+    max_hypotheses: int = 5  # orientation triads drawn for the highest-weight hypotheses
+    hypothesis_axis_m: float = 0.3  # triad arm length of the best hypothesis (others scale with weight)
+    max_texture_px: int = 2048  # a larger scene texture is downsampled to this longest side
+    axes_length_m: float = 1.0  # world axes drawn at the origin
+    ceiling_alpha: int = 255  # opacity (0-255) of the textured scene plane
+
+
+# --- blueprint ---------------------------------------------------------------------------------------------
+
+
+def default_blueprint(eye_position_3=None, eye_target_3=None, *, show_grid: bool = True) -> rrb.Blueprint:
+    """The layout saved with every recording: 3D world, camera image, event log, and the scalar plots.
+
+    ``eye_position_3`` / ``eye_target_3``: the 3D view's initial eye (world coordinates); None lets the
+    viewer choose from the scene bounds. ``show_grid``: the 3D view's ground grid (z = 0).
+    """
+    plots = rrb.Horizontal(
+        rrb.TimeSeriesView(origin="plots/t_err_m", name="translation error (m)"),
+        rrb.TimeSeriesView(origin="plots/r_err_deg", name="rotation error (deg)"),
+        rrb.TimeSeriesView(origin="plots/ess", name="effective sample size"),
+        rrb.TimeSeriesView(contents=["plots/n_hypotheses", "plots/n_injected"], name="hypotheses / injected"),
+        rrb.TimeSeriesView(origin="plots/w_ratio", name="w_fast / w_slow"),
+    )
+    side = rrb.Vertical(
+        rrb.Spatial2DView(origin="world/gt_camera/image", name="camera"),
+        rrb.TextLogView(origin="events", name="events"),
+        row_shares=[3, 2],
+    )
+    # The camera column sits on the left: the viewer's notifications pop up top right.
+    eye = None
+    if eye_position_3 is not None and eye_target_3 is not None:
+        eye = rrb.EyeControls3D(position=np.asarray(eye_position_3, np.float64),
+                                look_target=np.asarray(eye_target_3, np.float64))
+    world = rrb.Spatial3DView(origin="world", name="world", eye_controls=eye, line_grid=show_grid)
+    top = rrb.Horizontal(side, world, column_shares=[1, 3])
+    return rrb.Blueprint(
+        rrb.Vertical(top, plots, row_shares=[3, 1]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="frame", play_state="following"),
+    )
+
+
+# --- helpers ----------------------------------------------------------------------------------------------
+
+
+def _viridis_lut_256() -> np.ndarray:
+    import matplotlib  # imported here: only a real recorder needs it
+
+    # Viridis from 0.25 up: the darkest blues vanish against the viewer's dark background.
+    return _packed_rgba(matplotlib.colormaps["viridis"](np.linspace(0.25, 1.0, 256))[:, :3] * 255)
+
+
+def _check_array(value: np.ndarray, name: str, shape: tuple, frame: int | None = None) -> np.ndarray:
+    """``shape`` uses -1 for any length; returns the array as a numpy array."""
+    arr = np.asarray(value)
+    ok = arr.ndim == len(shape) and all(s == -1 or s == d for s, d in zip(shape, arr.shape, strict=True))
+    if not ok:
+        where = f"frame {frame}: " if frame is not None else ""
+        want = "x".join("N" if s == -1 else str(s) for s in shape)
+        raise RecordingError(f"{where}{name}: expected shape {want}, got {arr.shape}")
+    return arr
+
+
+def _eye_for_plane(rect_xy, z_m: float, cams_lo_3=None, cams_hi_3=None) -> tuple[np.ndarray, np.ndarray]:
+    """An oblique eye (about 45 degrees) on the cameras' side of a horizontal plane in a z-up world.
+
+    It looks at a point between the cameras and the plane, from beyond the cameras, so the plane is the
+    backdrop and never hides the robot. Without camera bounds the cameras are taken to be below (a ceiling).
+    """
+    x0, y0, x1, y1 = (float(v) for v in rect_xy)
+    size = max(x1 - x0, y1 - y0, 1e-3)
+    z_plane = float(z_m)
+    z_cams = z_plane - 0.25 * size if cams_lo_3 is None else (float(cams_lo_3[2]) + float(cams_hi_3[2])) / 2
+    side = -1.0 if z_cams <= z_plane else 1.0  # -1: the cameras are below the plane
+    target_3 = np.array([(x0 + x1) / 2, (y0 + y1) / 2, z_cams + 0.3 * (z_plane - z_cams)])
+    direction_3 = np.array([-0.35, -0.6, 0.7 * side])
+    return target_3 + 1.2 * size * direction_3 / np.linalg.norm(direction_3), target_3
+
+
+class _GrowingPolyline:
+    """Positions appended one per frame into a doubling buffer, split into segments at gaps.
+
+    Hand-written because a whole trajectory is re-sent every frame (LineStrips3D has no append); the
+    doubling buffer keeps that an O(1) amortised append plus cheap slicing.
+    """
+
+    def __init__(self) -> None:
+        self._buf_N3 = np.empty((256, 3), np.float32)
+        self._n = 0
+        self._starts = [0]
+
+    def append(self, p_3: np.ndarray) -> None:
+        if self._n == len(self._buf_N3):
+            self._buf_N3 = np.concatenate([self._buf_N3, np.empty_like(self._buf_N3)])
+        self._buf_N3[self._n] = p_3
+        self._n += 1
+
+    def break_here(self) -> None:
+        """The next point starts a new segment (no line across a kidnapping or a lost stretch)."""
+        if self._starts[-1] != self._n:
+            self._starts.append(self._n)
+
+    def strips(self) -> list[np.ndarray]:
+        ends = [*self._starts[1:], self._n]
+        return [self._buf_N3[a:b] for a, b in zip(self._starts, ends, strict=True) if b > a]
+
+    def __len__(self) -> int:
+        return self._n
+
+
+# --- recorders --------------------------------------------------------------------------------------------
+
+
+class NullRecorder:
+    """Same methods as ``Recorder``; does nothing, writes nothing."""
+
+    enabled = False
+    rrd_path: Path | None = None
+    serve_url: str | None = None
+
+    def log_scene(self, **_: Any) -> None:
+        pass
+
+    def log_frame(self, frame: FrameLog) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def abort(self) -> None:
+        pass
+
+    def wait_while_serving(self) -> None:
+        pass
+
+    def __enter__(self) -> NullRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+
+class Recorder:
+    """Logs a localization run to a dedicated Rerun recording stream (file and/or viewer sinks).
+
+    Build it with ``make_recorder``. Use it as a context manager, or call ``close()`` (on success: the
+    ``.rrd`` appears under its final name) or ``abort()`` (on failure: nothing is left on disk).
+    """
+
+    enabled = True
+
+    def __init__(self, rec: rr.RecordingStream, *, rrd_path: Path | None,
+                 tmp_stack: contextlib.ExitStack | None, serve_url: str | None, config: RecordingConfig):
+        self._rec = rec
+        self.rrd_path = rrd_path
+        self.serve_url = serve_url
+        self.config = config
+        self._stack = tmp_stack
+        self._closed = False
+        self._time_is_epoch: bool | None = None
+        self._lut_256 = _viridis_lut_256()  # packed RGBA per weight level
+        self._pinholes: dict[tuple, rr.Pinhole] = {}  # built once per (intrinsics, colour)
+        self._gt_track = _GrowingPolyline()
+        self._est_track = _GrowingPolyline()
+        self._blueprint_sent = False
+        self._log_series_styles()
+
+    def _send_blueprint(self, blueprint: rrb.Blueprint) -> None:
+        """Sent once, before the first frame (log_scene may refine the eye); a later call replaces it."""
+        self._rec.send_blueprint(blueprint, make_active=True, make_default=True)
+        self._blueprint_sent = True
+
+    # - static -
+
+    def _log_series_styles(self) -> None:
+        names = {"t_err_m": "t error [m]", "r_err_deg": "R error [deg]", "ess": "ESS",
+                 "n_hypotheses": "hypotheses", "w_ratio": "w_fast / w_slow", "n_injected": "injected"}
+        colors = {"t_err_m": (230, 90, 40), "r_err_deg": (60, 140, 230), "ess": (60, 190, 110),
+                  "n_hypotheses": (200, 80, 200), "w_ratio": (220, 190, 40), "n_injected": (240, 240, 240)}
+        for key in SCALAR_NAMES:
+            self._rec.log(f"plots/{key}", rr.SeriesLines(names=names[key], colors=colors[key]), static=True)
+
+    def log_scene(
+        self,
+        *,
+        texture_rgb: np.ndarray | None = None,
+        texture_rect_xy: tuple[float, float, float, float] | None = None,
+        texture_z_m: float | None = None,
+        points_N3: np.ndarray | None = None,
+        point_colors_N3: np.ndarray | None = None,
+        view_coordinates: str = "RIGHT_HAND_Z_UP",
+        axes_length_m: float | None = None,
+        camera_bounds_lo_3=None,
+        camera_bounds_hi_3=None,
+        eye_position_3=None,
+        eye_target_3=None,
+    ) -> None:
+        """Log the static scene once: world coordinates and axes, and a textured plane or a point cloud.
+
+        ``texture_rgb`` (uint8 HxWx3) lies flat at height ``texture_z_m``, covering the world rectangle
+        ``texture_rect_xy = (x_min, y_min, x_max, y_max)``: texture row 0 is at y_min, column 0 at x_min
+        (rows run along +y, columns along +x, as an array indexed [y, x]).
+        ``view_coordinates`` names a ``rr.ViewCoordinates`` constant; our synthetic world is z-up.
+        ``eye_position_3`` / ``eye_target_3`` set the 3D view's initial eye. With a texture and no eye given,
+        the eye looks at the plane from the cameras' side (from below a ceiling, as the cameras do), so the
+        plane never hides the robot; ``camera_bounds_lo_3`` / ``_hi_3`` (the box all camera positions lie
+        in, e.g. ``scene.bounds_lo_3``) place it better.
+        """
+        vc = getattr(rr.ViewCoordinates, view_coordinates, None) if view_coordinates.isupper() else None
+        if vc is None:
+            raise RecordingError(f"log_scene: view_coordinates {view_coordinates!r} is not a "
+                                 "rr.ViewCoordinates constant (e.g. RIGHT_HAND_Z_UP, RIGHT_HAND_Y_DOWN, RDF)")
+        rec = self._rec
+        rec.log("world", vc, static=True)
+        length = self.config.axes_length_m if axes_length_m is None else axes_length_m
+        rec.log("world/axes", rr.Arrows3D(vectors=np.eye(3) * length, colors=AXIS_COLORS), static=True)
+        if texture_rgb is not None:
+            if texture_rect_xy is None or texture_z_m is None:
+                raise RecordingError("log_scene: texture_rgb needs texture_rect_xy and texture_z_m")
+            rec.log("world/scene/ceiling", self._textured_plane(texture_rgb, texture_rect_xy, texture_z_m),
+                    static=True)
+            if eye_position_3 is None and eye_target_3 is None:
+                if (camera_bounds_lo_3 is None) != (camera_bounds_hi_3 is None):
+                    raise RecordingError("log_scene: give both camera_bounds_lo_3 and camera_bounds_hi_3")
+                eye_position_3, eye_target_3 = _eye_for_plane(texture_rect_xy, texture_z_m,
+                                                              camera_bounds_lo_3, camera_bounds_hi_3)
+        if (eye_position_3 is None) != (eye_target_3 is None):
+            raise RecordingError("log_scene: give both eye_position_3 and eye_target_3, or neither")
+        # The textured plane orients the view; the ground grid would only clutter it.
+        self._send_blueprint(default_blueprint(eye_position_3, eye_target_3, show_grid=texture_rgb is None))
+        if points_N3 is not None:
+            pts = _check_array(points_N3, "points_N3", (-1, 3))
+            colors = None if point_colors_N3 is None else _check_array(point_colors_N3, "point_colors_N3",
+                                                                       (len(pts), 3))
+            rec.log("world/scene/points", rr.Points3D(pts, colors=colors, radii=_ui(1.0)), static=True)
+
+    def _textured_plane(self, texture_rgb: np.ndarray, rect_xy, z_m: float) -> rr.Mesh3D:
+        tex = _check_array(texture_rgb, "texture_rgb", (-1, -1, 3))
+        if tex.dtype != np.uint8:
+            raise RecordingError(f"log_scene: texture_rgb must be uint8, got {tex.dtype}")
+        h, w = tex.shape[:2]
+        scale = self.config.max_texture_px / max(h, w)
+        if scale < 1.0:
+            tex = cv2.resize(tex, (max(1, round(w * scale)), max(1, round(h * scale))),
+                             interpolation=cv2.INTER_AREA)
+        x0, y0, x1, y1 = (float(v) for v in rect_xy)
+        z = float(z_m)
+        # Rerun texcoords: (0, 0) is the top-left texel, u along columns, v along rows.
+        return rr.Mesh3D(
+            vertex_positions=[[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]],
+            vertex_texcoords=[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]],
+            triangle_indices=[[0, 1, 2], [0, 2, 3]],
+            albedo_texture=np.ascontiguousarray(tex),
+            albedo_factor=(255, 255, 255, self.config.ceiling_alpha),
+        )
+
+    # - per frame -
+
+    def log_frame(self, f: FrameLog) -> None:
+        """Log one frame on the ``frame`` and ``time`` timelines."""
+        if self._closed:
+            raise RecordingError(f"frame {f.index}: recorder already closed")
+        if not self._blueprint_sent:
+            self._send_blueprint(default_blueprint())
+        rec = self._rec
+        cfg = self.config
+        rec.set_time("frame", sequence=int(f.index))
+        self._set_time(float(f.timestamp))
+        K = f.intrinsics.K
+
+        def pinhole(color):
+            key = (f.intrinsics, color)
+            if key not in self._pinholes:
+                self._pinholes[key] = rr.Pinhole(
+                    image_from_camera=K, width=f.intrinsics.width, height=f.intrinsics.height,
+                    image_plane_distance=cfg.frustum_depth_m, color=color)
+            return self._pinholes[key]
+
+        kidnapped = any(event_kind(ev) == "kidnapped" for ev in f.events)
+        if kidnapped:
+            self._gt_track.break_here()
+
+        # Ground-truth camera, its frustum and the image.
+        if f.T_world_cam_gt is not None:
+            T = _check_array(f.T_world_cam_gt, "T_world_cam_gt", (4, 4), f.index)
+            rec.log("world/gt_camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+            self._gt_track.append(T[:3, 3])
+        else:
+            # No ground truth: drop the pose (the frustum falls back to the world origin); image still logged.
+            rec.log("world/gt_camera", rr.Clear(recursive=False))
+        if f.image is not None:  # one row: the frustum and the image it shows
+            rec.log("world/gt_camera/image", pinhole(GT_COLOR), self._encode_image(f.image, f.index))
+        else:
+            rec.log("world/gt_camera/image", pinhole(GT_COLOR), rr.EncodedImage.cleared())
+
+        # Estimate.
+        if f.T_world_cam_est is not None:
+            T = _check_array(f.T_world_cam_est, "T_world_cam_est", (4, 4), f.index)
+            rec.log("world/est_camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+            rec.log("world/est_camera/frustum", pinhole(EST_COLOR))
+            self._est_track.append(T[:3, 3])
+        else:
+            rec.log("world/est_camera", rr.Clear(recursive=True))
+            self._est_track.break_here()
+
+        for path, track, color in (("world/gt_trajectory", self._gt_track, GT_COLOR),
+                                   ("world/est_trajectory", self._est_track, EST_COLOR)):
+            if len(track):
+                rec.log(path, rr.LineStrips3D(track.strips(), radii=_ui(cfg.line_radius_px),
+                                                colors=int(_packed_rgba(color)[0])))
+
+        # Sample cloud, particles, hypotheses.
+        if f.samples_t_M3 is not None:
+            t = _check_array(f.samples_t_M3, "samples_t_M3", (-1, 3), f.index).astype(np.float32)
+            rec.log("world/samples", rr.Points3D(t, radii=_ui(cfg.sample_radius_px), colors=_SAMPLE_RGBA))
+        else:
+            rec.log("world/samples", rr.Clear(recursive=False))
+        if f.particles_t_N3 is not None:
+            rec.log("world/particles", self._particles(f))
+        else:
+            rec.log("world/particles", rr.Clear(recursive=False))
+        if f.hypotheses:
+            rec.log("world/hypotheses", self._hypotheses(f))
+        else:
+            rec.log("world/hypotheses", rr.Clear(recursive=False))
+
+        for key in SCALAR_NAMES:
+            value = getattr(f, key)
+            if value is not None:
+                rec.log(f"plots/{key}", rr.Scalars(float(value)))
+
+        for ev in f.events:
+            level = EVENT_LEVELS.get(event_kind(ev), "INFO")
+            rec.log("events", rr.TextLog(ev, level=level))
+
+    def _set_time(self, timestamp: float) -> None:
+        if self._time_is_epoch is None:
+            # Dataset clocks are Unix time (> 1e8 s is after 1973); synthetic ones start near 0.
+            self._time_is_epoch = timestamp > 1e8
+        if self._time_is_epoch:
+            self._rec.set_time("time", timestamp=timestamp)
+        else:
+            self._rec.set_time("time", duration=timestamp)
+
+    def _encode_image(self, image: np.ndarray, index: int) -> rr.EncodedImage:
+        img = _check_array(image, "image", (-1, -1, 3), index)
+        if img.dtype != np.uint8:
+            raise RecordingError(f"frame {index}: image must be uint8 RGB, got {img.dtype}")
+        # OpenCV encodes BGR; our images are RGB.
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
+                               [cv2.IMWRITE_JPEG_QUALITY, int(self.config.jpeg_quality)])
+        if not ok:
+            raise RecordingError(f"frame {index}: JPEG encoding of a {img.shape} image failed")
+        return rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg")
+
+    def _particles(self, f: FrameLog) -> rr.Points3D:
+        # float32 is what rerun stores; converting here is cheaper than inside the SDK.
+        t = _check_array(f.particles_t_N3, "particles_t_N3", (-1, 3), f.index).astype(np.float32)
+        if f.particles_w_N is None:
+            return rr.Points3D(t, radii=_ui(self.config.particle_radius_px), colors=int(self._lut_256[128]))
+        w = _check_array(f.particles_w_N, "particles_w_N", (len(t),), f.index).astype(np.float64)
+        w_max = w.max() if len(w) else 0.0
+        if w_max > 0:
+            level = np.clip(w / w_max * 255, 0, 255).astype(np.intp)
+        else:
+            level = np.zeros(len(w), np.intp)
+        return rr.Points3D(t, radii=_ui(self.config.particle_radius_px), colors=self._lut_256[level])
+
+    def _hypotheses(self, f: FrameLog) -> rr.Arrows3D:
+        """One x/y/z axis triad per top hypothesis; arm length grows with the weight."""
+        cfg = self.config
+        top = sorted(f.hypotheses, key=lambda h: -float(h[1]))[: cfg.max_hypotheses]
+        w_max = max(float(w) for _, w in top)
+        origins, vectors = [], []
+        for T, w in top:
+            T = _check_array(T, "hypotheses[].T_world_cam", (4, 4), f.index)
+            rel = float(w) / w_max if w_max > 0 else 1.0
+            arm = cfg.hypothesis_axis_m * (0.3 + 0.7 * rel)
+            origins.append(np.repeat(T[None, :3, 3], 3, axis=0))
+            vectors.append(T[:3, :3].T * arm)  # rows: the camera's x, y, z axes in the world
+        colors = np.tile(_packed_rgba(AXIS_COLORS), len(top))
+        return rr.Arrows3D(origins=np.concatenate(origins), vectors=np.concatenate(vectors), colors=colors,
+                           radii=_ui(cfg.line_radius_px))
+
+    # - lifecycle -
+
+    def close(self) -> None:
+        """Flush everything; the ``.rrd`` (if any) appears under its final name."""
+        if self._closed:
+            return
+        if not self._blueprint_sent:
+            self._send_blueprint(default_blueprint())
+        self._closed = True
+        try:
+            self._rec.flush()
+        except RuntimeError as exc:  # a viewer sink that lost its connection; the file sink is unaffected
+            lost = exc
+        else:
+            lost = None
+        self._rec.disconnect()  # finalises the file sink (footer) and closes viewer connections
+        if self._stack is not None:
+            self._stack.close()  # atomic_output renames the temporary file into place
+        if lost is not None:
+            written = f"; {self.rrd_path} was written" if self.rrd_path is not None else ""
+            raise RecordingError(f"streaming to the Rerun viewer failed: {lost}{written}") from lost
+
+    def abort(self) -> None:
+        """Stop recording and remove the unfinished file; nothing is left on disk."""
+        if self._closed:
+            return
+        self._closed = True
+        self._rec.disconnect()
+        if self._stack is not None:
+            err = RecordingError("recording aborted")
+            self._stack.__exit__(type(err), err, None)  # atomic_output's failure path deletes the temp file
+
+    def wait_while_serving(self) -> None:
+        """With ``serve``, keep the process (and the in-process server) alive until Ctrl-C."""
+        if self.serve_url is None:
+            return
+        with contextlib.suppress(KeyboardInterrupt):
+            while True:
+                time.sleep(1.0)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def _remove_if_left(path: Path) -> None:
+    """Finaliser: a Recorder dropped without close()/abort() leaves no temporary file behind."""
+    path.unlink(missing_ok=True)
+
+
+def _check_viewer_listening(url: str) -> None:
+    """Fail fast, with a clear message, when nothing listens at a --connect URL.
+
+    Without this, rerun's gRPC client retries in the background: creating the recorder stalls about 5 s
+    and ``close()`` fails later with a generic error.
+    """
+    parts = urllib.parse.urlsplit(url)
+    if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname:
+        raise RecordingError(f"--connect {url}: expected a URL like {DEFAULT_CONNECT_URL}")
+    port = parts.port or (9876 if parts.scheme == "rerun+http" else 443)
+    try:
+        socket.create_connection((parts.hostname, port), timeout=2.0).close()
+    except OSError as exc:
+        raise RecordingError(f"--connect {url}: no Rerun viewer is listening at {parts.hostname}:{port} "
+                             f"({exc.strerror or exc}); start one with `rerun` first") from exc
+
+
+def make_recorder(
+    rrd_path: str | Path | None = None,
+    *,
+    connect: str | bool | None = None,
+    serve: bool = False,
+    serve_port: int = 9876,
+    open_browser: bool = True,
+    app_id: str = "cvae-reloc",
+    recording_name: str | None = None,
+    overwrite: bool = True,
+    config: RecordingConfig | None = None,
+) -> Recorder | NullRecorder:
+    """A ``Recorder`` writing ``rrd_path`` and/or streaming to a viewer, or a ``NullRecorder`` if none asked.
+
+    ``rrd_path``: written atomically (a temporary name beside it, renamed by ``close()``).
+    ``connect``: a viewer URL (``True`` means ``DEFAULT_CONNECT_URL``), as ``rerun --connect``.
+    ``serve``: host a gRPC server on ``serve_port`` in this process (``recorder.serve_url``), plus the web
+    viewer opened in a browser when ``open_browser`` (as rerun's ``--serve``); call ``wait_while_serving()``
+    before ``close()`` to keep it up. Several sinks may be combined.
+    """
+    if connect is True:
+        connect = DEFAULT_CONNECT_URL
+    if rrd_path is None and not connect and not serve:
+        return NullRecorder()
+    final_path = None if rrd_path is None else Path(rrd_path)
+    if final_path is not None and final_path.suffix != ".rrd":
+        raise RecordingError(f"{final_path}: a recording file must end in .rrd")
+    if connect:
+        _check_viewer_listening(str(connect))
+    config = config or RecordingConfig()
+    rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
+    if not rec.is_enabled():
+        raise RecordingError("Rerun logging is disabled by the RERUN environment variable (RERUN=off); "
+                             "unset it to write a recording")
+    # Only our own timelines: log_tick/log_time would add two index columns to every row.
+    rec.set_log_tick_enabled(False)
+    rec.set_log_time_enabled(False)
+
+    sinks: list = []
+    serve_url = None
+    if connect:
+        sinks.append(rr.GrpcSink(str(connect)))
+    if serve:
+        try:
+            server = rr.GrpcServerSink(port=int(serve_port))
+        except Exception as exc:  # the bindings raise plain exceptions (e.g. port in use)
+            raise RecordingError(f"--serve: cannot host a Rerun server on port {serve_port}: {exc}") from exc
+        serve_url = server.uri
+        sinks.append(server)
+    stack: contextlib.ExitStack | None = None
+    if final_path is not None:
+        stack = contextlib.ExitStack()
+        try:
+            tmp = stack.enter_context(atomic_output(final_path, overwrite=overwrite))
+        except FileExistsError as exc:
+            raise RecordingError(str(exc)) from exc
+        sinks.append(rr.FileSink(tmp))
+    try:
+        rec.set_sinks(*sinks)  # the blueprint follows with log_scene or the first frame
+        rec.send_recording_name(recording_name or (final_path.stem if final_path else "localize"))
+        if serve and open_browser:
+            rr.serve_web_viewer(open_browser=True, connect_to=serve_url)
+    except BaseException:
+        if stack is not None:
+            stack.__exit__(*sys.exc_info())
+        raise
+    recorder = Recorder(rec, rrd_path=final_path, tmp_stack=stack, serve_url=serve_url, config=config)
+    if stack is not None:
+        finaliser = weakref.finalize(recorder, _remove_if_left, tmp)
+        stack.callback(finaliser.detach)
+    return recorder
+
+
+# --- CLI helpers (for the commands that record) ------------------------------------------------------------
+
+
+def add_rerun_args(parser: argparse.ArgumentParser) -> None:
+    """Add ``--connect [URL]`` and ``--serve``; the command itself owns ``--rrd OUT.rrd``."""
+    parser.add_argument(
+        "--connect", nargs="?", const=DEFAULT_CONNECT_URL, default=None, metavar="URL",
+        help=f"stream the recording to a running Rerun viewer (default: {DEFAULT_CONNECT_URL})")
+    parser.add_argument("--serve", action="store_true",
+                        help="host a Rerun gRPC server and web viewer in this process and stream to it")
+
+
+def make_recorder_from_args(args: argparse.Namespace, **kwargs: Any) -> Recorder | NullRecorder:
+    """``make_recorder`` from ``--rrd`` (if the command has it), ``--connect`` and ``--serve``."""
+    return make_recorder(getattr(args, "rrd", None), connect=getattr(args, "connect", None),
+                         serve=bool(getattr(args, "serve", False)), **kwargs)
+
+
+__all__ = [
+    "DEFAULT_CONNECT_URL", "FrameLog", "NullRecorder", "Recorder", "RecordingConfig", "RecordingError",
+    "add_rerun_args", "default_blueprint", "event_kind", "make_recorder", "make_recorder_from_args",
+]
