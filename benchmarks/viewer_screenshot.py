@@ -9,10 +9,10 @@ frame, and waits for its start-up notifications to fade before the screenshot (t
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
-import rerun as rr
 from rerun.experimental import ViewerClient
 
 
@@ -24,11 +24,10 @@ def main() -> int:
     ap.add_argument("--port", type=int, default=9877)
     ap.add_argument("--settle", type=float, default=12.0, help="seconds to wait for notifications to fade")
     args = ap.parse_args()
-    frame = args.frame
-    if frame is None:
-        frame = int(rr.dataframe.load_recording(str(args.rrd)).view(index="frame", contents="/**").select()
-                    .read_all().column("frame").to_pylist()[-1])
-    viewer = ViewerClient.spawn(headless=True, port=args.port, hide_welcome_screen=True)
+    # Past the last frame, every entity shows its latest value: the last frame's.
+    frame = args.frame if args.frame is not None else 2**40
+    viewer = ViewerClient.spawn(headless=True, port=args.port, hide_welcome_screen=True,
+                                executable_path=str(Path(sys.executable).with_name("rerun")))
     try:
         viewer.open(str(args.rrd.resolve()))
         time.sleep(2.0)
@@ -37,7 +36,7 @@ def main() -> int:
         viewer.save_screenshot(str(args.png.resolve()))
     finally:
         viewer.quit()
-    print(f"wrote {args.png} (frame {frame})")
+    print(f"wrote {args.png}")
     return 0
 
 

@@ -4,7 +4,7 @@
 # translation head; an importance critic trained in a stage of its own after the CVAE, used at sampling time.
 description: ceiling-grade CVAE for a CPU (resnet10 width 16 at 128x128, q(z|x,y), camera-frame head, importance critic)
 hardware: 2 CPU cores
-expected: 10 500 + 16 000 critic iterations, 23 min (Zen 5) to 30 min (Zen 3); ceiling recall / coverage / precision >= 0.9
+expected: 10 500 + 16 000 critic iterations, 23 min (Zen 5) to 51 min (Zen 3 EPYC); ceiling recall / coverage / precision >= 0.9
 model:
   backbone: resnet10
   base_width: 16
