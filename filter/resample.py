@@ -14,11 +14,12 @@ Two backends give the SAME indexes for the same generator state (tests/filter/te
   most of the 2 ms budget for a whole filter update, against about 0.03 ms vectorised. They consume the
   generator exactly as filterpy does, so the two backends are interchangeable.
 
-Residual resampling is ours in both backends: filterpy 2.0's ``residual_resample`` computes the residual
-as ``weights - num_copies`` instead of ``N * weights - num_copies`` (filterpy issue #290). The residual of
-every particle with at least one deterministic copy becomes negative, the "cumulative sum" it searches is
-not monotone, and particles with large weights are drawn too rarely in the random part. Our version uses
-the residual ``N w - floor(N w)``, so the expected number of copies of particle i is exactly ``N w_i``.
+Residual resampling is ours in both backends: filterpy 2.0's ``residual_resample`` computes the residual as
+``weights - num_copies`` instead of ``N * weights - num_copies`` (a filterpy bug,
+https://github.com/rlabbe/filterpy/issues/290). The residual of every particle with at least one deterministic
+copy becomes negative, the "cumulative sum" it searches is not monotone, and particles with large weights are
+drawn too rarely in the random part. Our version uses the residual ``N w - floor(N w)``, so the expected number of
+copies of particle i is exactly ``N w_i``.
 """
 
 from __future__ import annotations

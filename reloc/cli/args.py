@@ -22,3 +22,15 @@ def filter_config(args, **fields):
 
     cfg = load_filter_yaml(args.filter_config) if args.filter_config is not None else FilterConfig()
     return replace(cfg, n_particles=args.particles, **fields)
+
+
+def fmt(value, spec: str = ".3f") -> str:
+    """A number for a summary table; "-" where there is none (e.g. a filter that never converged)."""
+    return "-" if value is None else format(value, spec)
+
+
+def print_rows(rows: list[tuple[str, str]]) -> None:
+    """A two-column summary table, the keys padded to one width."""
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}")

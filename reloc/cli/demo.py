@@ -22,6 +22,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
+    from reloc.cli.args import fmt, print_rows
     from reloc.errors import InputError
     from reloc.localization.demo import DemoConfig, run_demo, shipped_provenance
 
@@ -33,9 +34,6 @@ def run(args) -> int:
     s = run_demo(args.out, cfg, device=args.device, retrain=args.retrain,
                  progress=not args.no_progress, recorder_kwargs={"connect": args.connect, "serve": args.serve})
     f, single = s["filter"], s["single_image"]
-
-    def fmt(v, spec=".3f"):
-        return "-" if v is None else format(v, spec)
 
     if s["shipped"]:
         p = shipped_provenance()
@@ -57,9 +55,7 @@ def run(args) -> int:
          f"{fmt(f['median_translation_m'])} vs {fmt(f['single_frame_median_translation_m'])}"),
         ("filter: ms per frame (sampling + update)", fmt(1e3 * f["seconds_per_frame"], ".1f")),
     ]
-    width = max(len(k) for k, _ in rows)
     print()
-    for k, v in rows:
-        print(f"  {k:<{width}}  {v}")
+    print_rows(rows)
     print(f"\n  wrote {args.out}/demo.rrd (open with: rerun {args.out}/demo.rrd), demo.json, demo.png, demo.tum")
     return 0

@@ -58,26 +58,22 @@ def run(args) -> int:
     return 0
 
 
-def _fmt(v, spec=".3f"):
-    return "-" if v is None else format(v, spec)
-
-
 def print_summary(m: dict) -> None:
+    from reloc.cli.args import fmt, print_rows
+
     rows = [
         ("frames", str(m["frames"])),
-        ("converged at frame", _fmt(m["converged_frame"], "d")),
+        ("converged at frame", fmt(m["converged_frame"], "d")),
         ("kidnappings", ", ".join(map(str, m["kidnap_frames"])) or "-"),
-        ("recovery (frames)", ", ".join(_fmt(r, "d") for r in m["recovery_frames"]) or "-"),
-        ("ATE RMSE after convergence (m)", _fmt(m["ate_rmse_m"])),
+        ("recovery (frames)", ", ".join(fmt(r, "d") for r in m["recovery_frames"]) or "-"),
+        ("ATE RMSE after convergence (m)", fmt(m["ate_rmse_m"])),
         ("median error filter (m / deg)",
-         f"{_fmt(m['median_translation_m'])} / {_fmt(m['median_rotation_deg'], '.2f')}"),
+         f"{fmt(m['median_translation_m'])} / {fmt(m['median_rotation_deg'], '.2f')}"),
         ("median error single image (m / deg)",
-         f"{_fmt(m['single_frame_median_translation_m'])} / {_fmt(m['single_frame_median_rotation_deg'], '.2f')}"),
-        ("localized fraction", _fmt(m["localized_fraction"])),
+         f"{fmt(m['single_frame_median_translation_m'])} / {fmt(m['single_frame_median_rotation_deg'], '.2f')}"),
+        ("localized fraction", fmt(m["localized_fraction"])),
         ("re-injection held back (frames, longest run)",
          f"{m['injection_held_back_frames']}, {m['longest_held_back_run']}"),
-        ("ms per frame", _fmt(1e3 * m["seconds_per_frame"], ".1f")),
+        ("ms per frame", fmt(1e3 * m["seconds_per_frame"], ".1f")),
     ]
-    width = max(len(k) for k, _ in rows)
-    for k, v in rows:
-        print(f"  {k:<{width}}  {v}")
+    print_rows(rows)

@@ -69,7 +69,8 @@ def test_weighted_mean_is_preserved(method):
 
 
 def test_filterpy_residual_is_biased_and_ours_is_not():
-    """filterpy issue #290: documents why resample.py has its own residual resampler. If filterpy fixes it,
+    """The filterpy bug https://github.com/rlabbe/filterpy/issues/290
+    documents why resample.py has its own residual resampler. If filterpy fixes it,
     this test fails and the wrapper can go."""
     w = np.array([0.55, 0.3, 0.1, 0.05])  # N w = 2.2, 1.2, 0.4, 0.2
     n = len(w)
