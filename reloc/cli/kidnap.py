@@ -44,9 +44,10 @@ def run(args) -> int:
     if args.layout_seed is not None:
         overrides["layout_seed"] = args.layout_seed
     scene = make_scene(args.scene, **overrides)
-    lcfg = LocalizeConfig(n_samples=args.samples, seed=args.seed, importance_factor=args.importance_factor,
-                          filter=filter_config(args))
-    lcfg.importance_factor = importance_factor_for(model, lcfg.importance_factor) if model is not None else 1
+    # The setting the runs use, recorded with them: the flag, else the checkpoint's own (1 for the oracle, which
+    # refuses any other value in open_sample_source).
+    lcfg = LocalizeConfig(n_samples=args.samples, seed=args.seed, filter=filter_config(args),
+                          importance_factor=importance_factor_for(model, args.importance_factor))
     cfg = KidnapConfig(runs=args.runs, frames=args.frames, kidnap_at=args.kidnap_at, first_seed=args.first_seed,
                        localize=lcfg)
 

@@ -50,3 +50,14 @@ def test_kidnap_cli_oracle(tmp_path, capsys):
     assert cfg["localize"]["filter"]["n_particles"] == 500 and cfg["localize"]["n_samples"] == 300
     assert cfg["localize"]["importance_factor"] == 1  # the oracle has no critic
     assert "converging" in capsys.readouterr().out
+
+
+def test_kidnap_refuses_importance_resampling_for_the_oracle(tmp_path, capsys):
+    from reloc.cli import main
+
+    rc = main(["kidnap", "--checkpoint", "oracle", "--runs", "1", "--frames", "20", "--json", str(tmp_path / "k.json"),
+               "--importance-factor", "4", "--no-progress"])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--importance-factor needs a checkpoint with an importance critic" in err[0]
+    assert not (tmp_path / "k.json").exists()
