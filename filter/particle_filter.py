@@ -23,8 +23,8 @@ their likelihoods as if they were makes the filter overconfident. In the oracle 
 mode take 0.8 of the weight and others drop below 0.01 by Monte-Carlo drift alone (narrower particle clouds
 score higher every frame, and keep scoring higher); with beta = 0.3 and the floors of ``MotionNoise`` every
 mode kept >= 0.13 over 10 seeds, while a landmark view still gives a wrong mode a factor
-(1/outlier_weight)^beta = 2.0 less weight per frame (eps = 0.1; 2.5 with eps = 0.05, which the exact
-posterior of the oracle tests could afford: a learned one misses the true mode for runs of frames).
+(1/outlier_weight)^beta = 1.6 less weight per frame (eps = 0.2; 2.0 with eps = 0.1, 2.5 with eps = 0.05, which
+the exact posterior of the oracle tests could afford: a learned one misses the true mode for runs of frames).
 The same drift is why particles are seeded at half a bandwidth from the samples rather than a full one
 (``seed_spread_scale``).
 
@@ -32,7 +32,7 @@ Augmented MCL (Thrun, Burgard, Fox, Probabilistic Robotics, table 8.3): w_slow +
 w_fast += alpha_fast (L - w_fast), inject a fraction max(0, 1 - w_fast / w_slow) (plus
 ``constant_injection``, capped at ``max_injection``). Both averages start at the first frame's L (not at 0
 as in the book, which would need a warm-up). alpha_slow = 0.02 (time constant ~50 frames, ~3 s at 15 Hz),
-alpha_fast = 0.3 (~3 frames): after a kidnapping L falls from ~0.9 to ~0.5 (eps^beta) and particles are injected from
+alpha_fast = 0.3 (~3 frames): after a kidnapping L falls from ~0.9 to ~0.6 (eps^beta) and particles are injected from
 the next frame on; single odd frames move w_fast too little to inject much. A drop of L also happens when a
 measurement eliminates part of a multi-modal belief (a landmark comes into view): injection from the
 proposal then adds particles at the modes the measurement supports, which is harmless.
@@ -102,8 +102,9 @@ class FilterConfig:
     bandwidth_rot_deg: float = 8.0  # s: std (small angles) of the chordal rotation kernel
     # eps in (0, 1): mixture weight of the outlier term; caps a frame's likelihood ratio at ~1/eps, so that a
     # learned posterior that misses the true mode on a run of similar frames cannot wipe out the belief.
-    # Chosen on the tuning sequences (archive: kidnap-modebal).
-    outlier_weight: float = 0.1
+    # 0.2 with the 0.9 gate below: chosen together on the tuning sequences 0-39 for the cpu recipe's
+    # critic-sampled proposal (archive: cpu-recipe; 0.1 with gate 0.8 before, archive: kidnap-modebal).
+    outlier_weight: float = 0.2
     likelihood_power: float = 0.3  # beta in (0, 1]: weights use l^beta (tempering; see the module docstring)
     kde_max_samples: int | None = 256  # random subset of the samples used by the KDE (None: all; speed)
     # Mode balancing (measurement.py, _mode_balanced): the samples are clustered into modes (cells of
@@ -130,9 +131,10 @@ class FilterConfig:
     # the copies the network happens to find, and particles injected there can start the filter on a wrong
     # copy; with the gate a kidnapped robot waits for a view that names its place. The price: a robot carried
     # into a region with no unique view keeps its old belief until it sees one (``StepResult.
-    # injection_held_back`` says so on every such frame). 0.8 was chosen on the tuning sequences (archive:
-    # kidnap-gate). The uniform proposal is never gated (reloc's pipeline).
-    injection_min_top_share: float = 0.8
+    # injection_held_back`` says so on every such frame). 0.9 (with outlier_weight 0.2) was chosen on the
+    # tuning sequences (archive: cpu-recipe; 0.8 for the older proposal, archive: kidnap-gate). The uniform
+    # proposal is never gated (reloc's pipeline).
+    injection_min_top_share: float = 0.9
     # --- resampling
     resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
     resample_backend: str = "numpy"  # "numpy" (vectorised, same draws) | "filterpy" (see resample.py)

@@ -19,12 +19,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--kidnap-at", type=int, default=None, help="default: half-way")
     p.add_argument("--first-seed", type=int, default=1000, help="sequence seeds start here")
     p.add_argument("--json", type=Path, required=True)
-    p.add_argument("--particles", type=int, default=2000)
+    p.add_argument("--particles", type=int, default=None, help="N (default: --filter-config's, else 2000)")
     p.add_argument("--samples", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--filter-config", type=Path, default=None,
-                   help="YAML of FilterConfig overrides (--particles wins)")
+                   help="YAML of FilterConfig overrides; --particles wins")
     add_sampling_args(p)
     p.add_argument("--no-progress", action="store_true")
     return p

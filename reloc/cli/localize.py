@@ -19,12 +19,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, default=None, help="write the metrics JSON here")
     p.add_argument("--tum", type=Path, default=None, help="write the estimated trajectory (TUM format) here")
     p.add_argument("--figure", type=Path, default=None, help="write the summary figure (PNG) here")
-    p.add_argument("--particles", type=int, default=2000)
+    p.add_argument("--particles", type=int, default=None, help="N (default: --filter-config's, else 2000)")
     p.add_argument("--filter-config", type=Path, default=None,
-                   help="YAML of FilterConfig overrides (e.g. outlier_weight: 0.15; --particles wins)")
+                   help="YAML of FilterConfig overrides (e.g. outlier_weight: 0.15); --particles and --injection win")
     p.add_argument("--samples", type=int, default=1000, help="posterior samples per frame (M)")
     p.add_argument("--proposal", choices=["cvae", "uniform"], default="cvae")
-    p.add_argument("--injection", choices=["augmented", "constant", "none"], default="augmented")
+    p.add_argument("--injection", choices=["augmented", "constant", "none"], default=None,
+                   help="re-injection rule (default: --filter-config's, else augmented)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=None, help="only the first N frames")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")

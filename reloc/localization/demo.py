@@ -30,7 +30,13 @@ class DemoConfig:
     recipe: str = "demo"  # what ``retrain`` trains (the shipped checkpoint was trained with it)
     # With ``retrain``: TrainConfig fields replaced on the recipe's (e.g. {"iters": 50} for a smoke test).
     train_overrides: dict = field(default_factory=dict)
-    sequence_seed: int = 2024  # the test sequence (never used for training or tuning)
+    # The test sequence (never used for training or tuning), chosen from the scene's ground truth alone (no
+    # model or filter run): the first seed from 2025 up whose kidnapping lands where the view fits >= 4 copies
+    # of the room and a view that names the place comes 3-10 frames later (6 copies, unique from frame 154), so
+    # the demo shows the gate waiting through the ambiguity and the re-injection that follows.
+    # tests/reloc/localization/test_demo.py checks it. Seed 2024 lands in a stretch with no unique view
+    # for 64 frames (the kidnapped-robot benchmark's evaluation sequences hold both kinds).
+    sequence_seed: int = 2040
     frames: int = 300
     kidnap_at: int = 150
     # The single-image evaluation: the held-out views of `reloc evaluate` (synthetic:ceiling?n=200&seed=1000),

@@ -61,7 +61,7 @@ def augmented():
 
 @pytest.fixture(scope="module")
 def default():
-    """The default filter: the ambiguity gate on (0.8), no patience."""
+    """The default filter: the ambiguity gate on (0.9), outlier floor 0.2."""
     return _run("augmented")
 
 
@@ -98,7 +98,8 @@ def test_without_injection_the_kidnapped_filter_stays_lost():
 def test_the_default_gate_waits_for_a_view_that_names_the_place_then_relocalises(default):
     """After the kidnapping no view names its place until frame 141 (every frame fits 4-7 copies): the default
     filter holds injection back on every one of those frames instead of seeding the copies, then relocalises
-    from the first unique view."""
+    from the first unique view: converged within 6 frames (5 with the older outlier floor 0.1, which weighs
+    each view 2.0x against a wrong copy rather than 1.6x)."""
     first_unique = next(i for i in range(KIDNAP_AT, N_FRAMES) if default[i]["n_modes"] == 1)
     assert first_unique - KIDNAP_AT >= 20  # the stretch is long enough to tell waiting from recovering
     for o in default[KIDNAP_AT + 1:first_unique]:
@@ -106,5 +107,5 @@ def test_the_default_gate_waits_for_a_view_that_names_the_place_then_relocalises
     assert default[first_unique]["result"].n_injected > 0
     for o in default[first_unique + 4:]:
         assert o["gt_weight"] >= 0.5
-    for o in default[-4:]:
+    for o in default[first_unique + 6:]:
         assert o["result"].converged and pose_error(o["result"].estimate.T_world_cam, o["frame"].T_world_cam)[0] < 0.05

@@ -51,3 +51,14 @@ def test_the_shipped_demo_runs_from_the_package(tmp_path):
     s = run_demo(tmp_path, cfg, device="cpu", progress=False)
     assert s["shipped"] and s["importance_factor"] == 8
     assert (tmp_path / "demo.rrd").stat().st_size > 0
+
+
+def test_demo_scenario_kidnaps_into_an_ambiguous_place_that_a_view_soon_names():
+    """The demo's sequence was chosen on ground truth alone: the kidnapping lands where the view fits >= 4
+    copies of the room, and the first view that names the place comes 3-10 frames later."""
+    cfg = DemoConfig()
+    scene = make_scene(cfg.scene, layout_seed=cfg.layout_seed)
+    seq = scene.sequence(cfg.frames, seed=cfg.sequence_seed, kidnap_at=cfg.kidnap_at)
+    n_modes = [len(seq[i].true_modes_N44) for i in range(cfg.kidnap_at, cfg.frames)]
+    first_unique = n_modes.index(1)
+    assert seq[cfg.kidnap_at].kidnapped and n_modes[0] >= 4 and 3 <= first_unique <= 10

@@ -49,3 +49,19 @@ def test_the_filter_configs_of_the_archive_load(name):
         assert cfg.injection_min_top_share == 0.8
     else:  # the configurations of the results without the gate
         assert cfg.injection_min_top_share == 0.0
+
+
+@pytest.mark.parametrize("command", ["localize", "kidnap"])
+def test_flags_left_out_keep_the_filter_config_file(tmp_path, command):
+    from reloc.cli import build_parser
+    from reloc.cli.args import filter_config
+
+    path = tmp_path / "f.yaml"
+    path.write_text("n_particles: 500\ninjection: none\n")
+    base = [command, "--checkpoint", "m.pt", "--json", "x.json", "--filter-config", str(path)]
+    if command == "localize":
+        base = [command, "--checkpoint", "m.pt", "--sequence", "s", "--filter-config", str(path)]
+    cfg = filter_config(build_parser().parse_args(base))
+    assert (cfg.n_particles, cfg.injection) == (500, "none")
+    assert filter_config(build_parser().parse_args([*base, "--particles", "100"])).n_particles == 100
+    assert filter_config(build_parser().parse_args(base)).injection_min_top_share == FilterConfig().injection_min_top_share
