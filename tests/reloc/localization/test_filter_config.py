@@ -36,7 +36,9 @@ def test_a_missing_file_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["kidnap-modebal/filter_previous_defaults.yaml",
-                                  "kidnap-gate/filter_ambiguity_gate.yaml", "kidnap-gate/filter_no_gate.yaml"])
+                                  "kidnap-gate/filter_ambiguity_gate.yaml", "kidnap-gate/filter_no_gate.yaml",
+                                  "cpu-recipe/filter_gate0.8_outlier0.1.yaml",
+                                  "cpu-recipe/filter_gate0.9_outlier0.2.yaml"])
 def test_the_filter_configs_of_the_archive_load(name):
     """The archived kidnap commands pass these with --filter-config: they must stay valid FilterConfigs."""
     from pathlib import Path
@@ -45,7 +47,11 @@ def test_the_filter_configs_of_the_archive_load(name):
 
     cfg = load_filter_yaml(Path(__file__).resolve().parents[3] / "docs" / "experiments" / name)
     assert cfg.n_particles == 2000
-    if name.endswith("filter_ambiguity_gate.yaml"):
+    if name.startswith("cpu-recipe/"):  # the old and the new defaults
+        gate, floor = (0.8, 0.1) if "gate0.8" in name else (0.9, 0.2)
+        assert (cfg.injection_min_top_share, cfg.outlier_weight) == (gate, floor)
+        assert (gate, floor) != (0.9, 0.2) or cfg == FilterConfig()
+    elif name.endswith("filter_ambiguity_gate.yaml"):
         assert cfg.injection_min_top_share == 0.8
     else:  # the configurations of the results without the gate
         assert cfg.injection_min_top_share == 0.0
