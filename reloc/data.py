@@ -28,6 +28,8 @@ from sequences.base import Sequence
 
 SYNTHETIC_PREFIX = "synthetic:"
 EVAL_KEYS = {"n": 200, "seed": 1000}  # held-out set of a synthetic scene: how many views, which pose seed
+# What the evaluation keys take (sequences._common.checked_number's kind / lo / hi).
+EVAL_RULES = {"n": {"kind": int, "lo": 1, "hi": 1_000_000}, "seed": {"kind": int, "lo": 0, "hi": 2**63 - 1}}
 
 
 # --- specs -------------------------------------------------------------------------------------------------
@@ -52,8 +54,29 @@ def parse_synthetic_spec(spec: str) -> tuple[str, dict, dict]:
     except ValueError as exc:
         raise InputError(f"{spec!r}: options must read key=value&key=value") from exc
     options = {k: _parse_value(v) for k, v in pairs}
-    eval_opts = {k: int(options.pop(k, default)) for k, default in EVAL_KEYS.items()}
+    eval_opts = {k: spec_option(spec, k, options.pop(k, default), **EVAL_RULES[k]) for k, default in EVAL_KEYS.items()}
     return name, options, eval_opts
+
+
+def spec_option(spec: str, key: str, value, **rule):
+    """A number option of a spec checked by ``sequences._common.checked_number(value, **rule)``; InputError
+    naming the spec and the option otherwise."""
+    from sequences._common import checked_number
+
+    try:
+        return checked_number(value, **rule)
+    except ValueError as exc:
+        raise InputError(f"{spec!r}: option {key}: {exc}") from None
+
+
+def make_spec_scene(spec: str, name: str, overrides: dict):
+    """``make_scene(name, **overrides)``, a bad config field reported as an option of ``spec``."""
+    from sequences.synthetic import ConfigFieldError, make_scene  # lazily: the scenes live in another package
+
+    try:
+        return make_scene(name, **overrides)
+    except ConfigFieldError as exc:
+        raise InputError(f"{spec!r}: option {exc.field}: {exc.reason}") from None
 
 
 def is_synthetic(spec: str) -> bool:
@@ -61,10 +84,8 @@ def is_synthetic(spec: str) -> bool:
 
 
 def open_scene(spec: str):
-    from sequences.synthetic import make_scene  # imported lazily: the scenes live in another package
-
     name, overrides, _ = parse_synthetic_spec(spec)
-    return make_scene(name, **overrides)
+    return make_spec_scene(spec, name, overrides)
 
 
 def open_data(spec: str):
@@ -114,7 +135,12 @@ def check_image(image, where: str = "image") -> np.ndarray:
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image file as uint8 RGB. OpenCV's colour mode converts explicitly: grayscale is replicated to
     three channels, an alpha channel is dropped, 16-bit depth is scaled to 8 bits."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    from sequences._common import imdecode_bgr  # bytes read here: imread prints its own warnings to stderr
+
+    try:
+        image = imdecode_bgr(np.fromfile(path, dtype=np.uint8))
+    except OSError:
+        image = None
     if image is None:
         raise InputError(f"{path}: not found or not an image OpenCV can read")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)  # OpenCV decodes to BGR, the model wants RGB

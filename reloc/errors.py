@@ -11,3 +11,13 @@ class CheckpointError(RelocError):
 
 class InputError(RelocError):
     """An image, dataset or argument is unusable (wrong size, channels, empty, ...)."""
+
+
+class TrainingDivergedError(RelocError):
+    """Training met a non-finite loss or weights; the last good checkpoint is kept as it was."""
+
+
+class RecordingWedgedError(RelocError):
+    """A recording's file writer stopped responding (rerun's writer thread blocks on a failed write and never
+    returns, so ``disconnect()`` and interpreter shutdown would hang). Its temporary file has been removed; the
+    process must end without waiting for rerun's threads (the CLI does ``os._exit``)."""

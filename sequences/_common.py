@@ -8,6 +8,8 @@ model of ``sequences.odometry`` and stamps frame ``i`` at ``i / rate_hz`` second
 from __future__ import annotations
 
 import json
+import math
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +23,62 @@ from .odometry import OdometryNoise, odometry_from_poses
 
 class OptionError(SequenceError, ValueError):
     """A reader option has an unusable value (also a ValueError: it is the caller's mistake)."""
+
+
+def _bound_words(x) -> str:
+    """A bound as written: 2**63-1 rather than its 19 digits."""
+    if isinstance(x, int) and x >= 2**32 and (x + 1) & x == 0:
+        return f"2**{x.bit_length()}-1"
+    return str(x)
+
+
+def _range_words(kind: type, lo, hi, lo_open: bool) -> str:
+    what = "an integer" if kind is int else "a number"
+    lo, hi = (None if b is None else _bound_words(b) for b in (lo, hi))
+    if lo is not None and hi is not None and not lo_open:
+        return f"{what} in {lo}..{hi}" if kind is int else f"{what} in [{lo}, {hi}]"
+    if lo is not None and hi is not None:
+        return f"{what} in ({lo}, {hi}]"
+    if lo is not None:
+        return f"{what} {'>' if lo_open else '>='} {lo}"
+    if hi is not None:
+        return f"{what} <= {hi}"
+    return what
+
+
+def _parse_number(text: str, kind: type):
+    """The number a text spells (an int kind also takes ``1e6``), else None."""
+    try:
+        return int(text.strip()) if kind is int else float(text.strip())
+    except ValueError:
+        pass
+    try:
+        number = float(text.strip())
+    except ValueError:
+        return None
+    return int(number) if kind is int and number.is_integer() else None
+
+
+def checked_number(value, kind: type = float, *, lo=None, hi=None, lo_open: bool = False):
+    """``value`` (a number, or its text) as ``kind`` (int or float) in [lo, hi] (lo excluded with
+    ``lo_open``); floats must be finite. Otherwise ValueError("expected ..., got ..."), for the caller to
+    prefix with the flag or option it came from. Booleans are not numbers here.
+    """
+    expected = _range_words(kind, lo, hi, lo_open)
+    number = _parse_number(value, kind) if isinstance(value, str) else value
+    # numbers.Integral / Real also take numpy scalars; a bool is an Integral but never a number here.
+    ok = isinstance(number, numbers.Real) and not isinstance(number, bool)
+    if ok and kind is int:
+        ok = isinstance(number, numbers.Integral)
+        number = int(number) if ok else number
+    if ok and kind is float:
+        number = float(number)
+        ok = math.isfinite(number)
+    if ok:
+        ok = ((lo is None or (number > lo if lo_open else number >= lo)) and (hi is None or number <= hi))
+    if not ok:
+        raise ValueError(f"expected {expected}, got {value!r}")
+    return number
 
 
 # The default noise of derived odometry; pass ``odometry_noise=None`` for exact increments.
@@ -39,10 +97,47 @@ def read_image_rgb(path: str | Path) -> np.ndarray:
     return decode_image_rgb(data, path)
 
 
+# PNG chunks on colour management, text and time. OpenCV ignores what they say, but libpng checks them and prints
+# its complaints ("libpng warning: iCCP: known incorrect sRGB profile") to stderr, where Python cannot catch them;
+# so they are dropped before decoding. The pixels are the same with or without them.
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_IGNORED = {b"iCCP", b"sRGB", b"gAMA", b"cHRM", b"sBIT", b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs",
+                b"bKGD", b"hIST", b"sPLT"}
+
+
+def _without_png_metadata(buf: np.ndarray) -> np.ndarray:
+    """``buf`` (encoded bytes) without the chunks of ``_PNG_IGNORED`` when it is a PNG; otherwise unchanged."""
+    data = memoryview(np.ascontiguousarray(buf)).cast("B")
+    if bytes(data[:8]) != _PNG_SIGNATURE:
+        return buf
+    kept, pos, dropped = [data[:8]], 8, False
+    while pos + 12 <= len(data):
+        end = pos + 12 + int.from_bytes(data[pos:pos + 4], "big")
+        kind = bytes(data[pos + 4:pos + 8])
+        if end > len(data):
+            break  # truncated: left as it is for the decoder to judge
+        if kind in _PNG_IGNORED:
+            dropped = True
+        else:
+            kept.append(data[pos:end])
+        pos = end
+        if kind == b"IEND":
+            break
+    if not dropped:
+        return buf
+    kept.append(data[pos:])
+    return np.frombuffer(b"".join(kept), dtype=np.uint8)
+
+
+def imdecode_bgr(data: np.ndarray | bytes) -> np.ndarray | None:
+    """OpenCV's colour decoding of encoded image bytes (BGR), without libpng's warnings; None if undecodable."""
+    buf = np.frombuffer(data, dtype=np.uint8) if isinstance(data, bytes | bytearray | memoryview) else data
+    return cv2.imdecode(_without_png_metadata(buf), cv2.IMREAD_COLOR) if buf.size else None
+
+
 def decode_image_rgb(data: np.ndarray | bytes, where: str | Path, *, field: str | None = None) -> np.ndarray:
     """Decode encoded image bytes (PNG, JPEG, ...) to uint8 RGB; ``where`` names the source in errors."""
-    buf = np.frombuffer(data, dtype=np.uint8) if isinstance(data, bytes | bytearray | memoryview) else data
-    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    bgr = imdecode_bgr(data)
     if bgr is None:
         raise FormatError(where, "not a decodable image (empty, corrupt or unsupported encoding)", field=field)
     # OpenCV decodes to BGR channel order; the project's images are RGB.
@@ -125,6 +220,14 @@ def unpack_modes(stacked_M44: np.ndarray, counts_N: np.ndarray) -> list[np.ndarr
     return out
 
 
+def checked_option(where, option: str, value, kind: type = float, **bounds):
+    """``checked_number`` for a reader option: OptionError naming ``where`` and the option otherwise."""
+    try:
+        return checked_number(value, kind, **bounds)
+    except ValueError as exc:
+        raise OptionError(f"{where}: option {option}: {exc}") from None
+
+
 @dataclass
 class PosedImage:
     """One frame of a dataset: where its image is and its ground-truth pose."""
@@ -146,8 +249,8 @@ class PosedImageSequence(Sequence):
                  info: dict | None = None):
         if not frames:
             raise MissingDataError(f"{name}: no frames found")
-        if not rate_hz > 0:
-            raise OptionError(f"{name}: rate_hz must be positive, got {rate_hz}")
+        rate_hz = checked_option(name, "rate_hz", rate_hz, float, lo=0, lo_open=True)
+        odometry_seed = checked_option(name, "odometry_seed", odometry_seed, int, lo=0)
         self._frames = frames
         self.name = name
         self.format = format

@@ -38,5 +38,9 @@ class UnknownFormatError(SequenceError):
     """No reader recognises the path."""
 
 
-class OutputExistsError(SequenceError, FileExistsError):
+class OutputError(SequenceError):
+    """An output cannot be written: it is an input, a directory is in the way, no permission, no space."""
+
+
+class OutputExistsError(OutputError, FileExistsError):
     """An output path already exists and overwriting was not asked for."""

@@ -11,7 +11,9 @@
 - ``<scene>/{train,test}/seqXX/rgb_matched/``, a split folder, or one ``seqXX`` folder
                                                            -> Ambiguous Relocalization (``AmbiguousRelocSequence``)
 
-``options`` go to the reader (an option it does not take is an error listing the ones it does).
+``options`` go to the reader (an option it does not take is an error listing the ones it does); their values
+are checked first (a number where one is expected, positive rates, text topics), so a bad value is one
+``OptionError`` naming the option.
 ``split`` (datasets): None (default) = every frame the path holds, train before test; "train" / "test"
 pick one split. ``intrinsics`` may be an ``Intrinsics`` or its dict; ``odometry_noise`` an
 ``OdometryNoise``, its dict, or None for exact increments.
@@ -19,12 +21,13 @@ pick one split. ``intrinsics`` may be an ``Intrinsics`` or its dict; ``odometry_
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from pathlib import Path
 
 import numpy as np
 
-from ._common import OptionError
+from ._common import OptionError, checked_number
 from .ambiguous import AmbiguousRelocSequence, is_ambiguous
 from .base import Intrinsics, Sequence
 from .cambridge import CambridgeSequence, is_cambridge
@@ -60,17 +63,68 @@ def detect_format(path: str | Path) -> str:
     raise UnknownFormatError(f"{path}: not a sequence this project reads (looked for: {looked_for})")
 
 
-def _coerce(name: str, value, path: Path):
-    if name == "intrinsics" and isinstance(value, dict):
+# Options some reader takes, by kind of value; open_sequence checks them before any reader runs.
+_POSITIVE_NUMBERS = ("rate_hz", "max_time_gap_s")
+_TEXTS = ("split", "image_topic", "camera_info_topic", "odometry_topic", "ground_truth_topic")
+
+
+def _intrinsics(value: dict) -> Intrinsics:
+    rules = {"fx": (float, 0, True), "fy": (float, 0, True), "cx": (float, None, False),
+             "cy": (float, None, False), "width": (int, 1, False), "height": (int, 1, False)}
+    if set(value) != set(rules):
+        raise ValueError(f"expected the keys {', '.join(rules)}, got {', '.join(map(str, value)) or 'none'}")
+    out = {}
+    for k, (kind, lo, lo_open) in rules.items():
         try:
-            return Intrinsics.from_dict(value)
-        except (KeyError, TypeError, ValueError):
-            raise OptionError(f"{path}: option intrinsics needs fx, fy, cx, cy, width, height") from None
-    if name == "odometry_noise" and isinstance(value, dict):
+            out[k] = checked_number(value[k], kind, lo=lo, lo_open=lo_open)
+        except ValueError as exc:
+            raise ValueError(f"{k}: {exc}") from None
+    return Intrinsics(**out)
+
+
+def _odometry_noise(value: dict) -> OdometryNoise:
+    known = [f.name for f in dataclasses.fields(OdometryNoise)]
+    unknown = sorted(set(map(str, value)) - set(known))
+    if unknown:
+        raise ValueError(f"no field {', '.join(unknown)} (it has: {', '.join(known)})")
+    alphas = {}
+    for k, v in value.items():
         try:
-            return OdometryNoise(**value)
-        except TypeError as exc:
-            raise OptionError(f"{path}: option odometry_noise: {exc}") from None
+            alphas[k] = checked_number(v, float, lo=0)
+        except ValueError as exc:
+            raise ValueError(f"{k}: {exc}") from None
+    return OdometryNoise(**alphas)
+
+
+def _check_option(name: str, value):
+    """A reader option's value checked (and converted: dicts to Intrinsics / OdometryNoise); ValueError
+    saying what was expected otherwise."""
+    if name in _POSITIVE_NUMBERS:
+        return checked_number(value, float, lo=0, lo_open=True)
+    if name == "odometry_seed":
+        return checked_number(value, int, lo=0)
+    if name in _TEXTS:
+        if value is not None and not isinstance(value, str):
+            raise ValueError(f"expected a {'split name' if name == 'split' else 'topic name'}, got {value!r}")
+        return value
+    if name == "intrinsics":
+        if isinstance(value, dict):
+            return _intrinsics(value)
+        if value is not None and not isinstance(value, Intrinsics):
+            raise ValueError(f"expected {{fx, fy, cx, cy, width, height}}, got {value!r}")
+    if name == "odometry_noise":
+        if isinstance(value, dict):
+            return _odometry_noise(value)
+        if value is not None and not isinstance(value, OdometryNoise):
+            raise ValueError(f"expected None or {{alpha1, alpha2, alpha3, alpha4}}, got {value!r}")
+    if name == "T_base_cam" and value is not None:
+        try:
+            T = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            T = None
+        if T is None or T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"expected a 4x4 matrix (a list of 4 rows of 4 numbers), got {value!r}")
+        return T
     return value
 
 
@@ -84,7 +138,13 @@ def open_sequence(path: str | Path, **options) -> Sequence:
     if unknown:
         raise OptionError(f"{path}: the {fmt} reader takes no option {', '.join(unknown)} "
                           f"(it takes: {', '.join(accepted) or 'none'})")
-    return reader(path, **{k: _coerce(k, v, path) for k, v in options.items()})
+    checked = {}
+    for key, value in options.items():
+        try:
+            checked[key] = _check_option(key, value)
+        except ValueError as exc:
+            raise OptionError(f"{path}: option {key}: {exc}") from None
+    return reader(path, **checked)
 
 
 def summarize(seq: Sequence) -> dict:

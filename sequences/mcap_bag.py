@@ -49,6 +49,7 @@ from ._common import (
     DEFAULT_ODOMETRY_NOISE,
     OptionError,
     check_image,
+    checked_option,
     decode_image_rgb,
     encode_image,
     json_safe,
@@ -312,7 +313,8 @@ def _decode_image(msg, schema_short: str, path: Path, field: str) -> np.ndarray:
     if channels is None:
         raise FormatError(path, f"image encoding {msg.encoding!r} is not supported (rgb8, bgr8, mono8)",
                           field=f"{field}.encoding")
-    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    # A bytearray, not bytes: numpy views of bytes are read-only, and torch warns when it wraps one.
+    data = np.frombuffer(bytearray(msg.data), dtype=np.uint8)
     if step < w * channels or data.size < h * step:
         raise FormatError(path, f"{data.size} bytes do not hold {h} rows of step {step} for a {w}x{h} "
                           f"{enc} image", field=f"{field}.data")
@@ -346,8 +348,7 @@ class McapSequence(Sequence):
         self.path = path
         if not path.is_file():
             raise MissingDataError(f"{path}: no such MCAP file")
-        if not max_time_gap_s > 0:
-            raise OptionError(f"{path}: max_time_gap_s must be positive, got {max_time_gap_s}")
+        max_time_gap_s = checked_option(path, "max_time_gap_s", max_time_gap_s, float, lo=0, lo_open=True)
         T_base_cam = None if T_base_cam is None else check_pose(np.asarray(T_base_cam, float), path,
                                                                 field="T_base_cam option")
         with open(path, "rb") as stream:

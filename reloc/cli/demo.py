@@ -7,6 +7,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
+    from reloc.cli.args import positive_int
     from reloc.visualization.recording import add_rerun_args
 
     p = sub.add_parser("demo", help="localize a kidnapped robot under a repetitive ceiling with the shipped CVAE")
@@ -14,8 +15,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--retrain", action="store_true", help="train the demo recipe here instead of using the shipped "
                    "checkpoint (about 25-50 min on 2 CPU cores; cached under OUT/cache)")
-    p.add_argument("--iters", type=int, default=None,
+    p.add_argument("--iters", type=positive_int, default=None,
                    help="with --retrain: a shorter CVAE budget than the recipe's (a smoke test, not the demo)")
+    p.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier demo in --out")
     p.add_argument("--no-progress", action="store_true")
     add_rerun_args(p)
     return p
@@ -27,11 +29,9 @@ def run(args) -> int:
     from reloc.localization.demo import DemoConfig, run_demo, shipped_provenance
 
     if args.iters is not None and not args.retrain:
-        raise InputError("--iters: only with --retrain (the shipped checkpoint is already trained)")
-    if args.iters is not None and args.iters < 1:
-        raise InputError(f"--iters: expected a positive integer, got {args.iters}")
+        raise InputError(f"--iters {args.iters}: only with --retrain (the shipped checkpoint is already trained)")
     cfg = DemoConfig(train_overrides={} if args.iters is None else {"iters": args.iters})
-    s = run_demo(args.out, cfg, device=args.device, retrain=args.retrain,
+    s = run_demo(args.out, cfg, device=args.device, retrain=args.retrain, overwrite=args.overwrite,
                  progress=not args.no_progress, recorder_kwargs={"connect": args.connect, "serve": args.serve})
     f, single = s["filter"], s["single_image"]
 

@@ -15,15 +15,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from reloc.errors import InputError
-    from reloc.models.checkpoint import export_inference
+    from reloc.cli.args import output_set
+    from reloc.models.checkpoint import export_inference, yaml_path
     from reloc.outputs import sha256
 
-    if args.out.resolve() == args.checkpoint.resolve():
-        raise InputError(f"--out {args.out}: is the input checkpoint itself; choose another path")
-    if args.out.exists() and not args.overwrite:
-        raise InputError(f"--out {args.out}: already exists; pass --overwrite to replace it")
-    export_inference(args.checkpoint, args.out)
+    outputs = output_set(args, {"--out": args.out, "--out (config)": yaml_path(args.out)},
+                         {"--checkpoint": args.checkpoint}, labels={"--out (config)": "--out"})
+    export_inference(args.checkpoint, args.out, outputs=outputs)
     size = args.out.stat().st_size / 1e6
     print(f"wrote {args.out} ({size:.1f} MB, sha256 {sha256(args.out)[:16]}...) from {args.checkpoint}")
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from reloc.errors import InputError
 from sequences.factory import open_sequence, summarize
 
 
@@ -54,6 +55,8 @@ def _format(summary: dict) -> str:
 def run(args) -> int:
     options = dict(args.option)
     if args.split is not None:
+        if "split" in options:
+            raise InputError(f"-o split={options['split']}: given twice, with --split {args.split}")
         options["split"] = args.split
     summary = summarize(open_sequence(args.path, **options))
     print(json.dumps(summary, indent=2, default=str) if args.json else _format(summary))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    from reloc.cli.args import add_sampling_args
+    from reloc.cli.args import add_overwrite_arg, add_sampling_args, particle_count, positive_int, seed
     from reloc.visualization.recording import add_rerun_args
 
     p = sub.add_parser("localize", help="particle-filter localization over a sequence")
@@ -19,44 +19,65 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, default=None, help="write the metrics JSON here")
     p.add_argument("--tum", type=Path, default=None, help="write the estimated trajectory (TUM format) here")
     p.add_argument("--figure", type=Path, default=None, help="write the summary figure (PNG) here")
-    p.add_argument("--particles", type=int, default=None, help="N (default: --filter-config's, else 2000)")
+    p.add_argument("--particles", type=particle_count, default=None, help="N (default: --filter-config's, else 2000)")
     p.add_argument("--filter-config", type=Path, default=None,
                    help="YAML of FilterConfig overrides (e.g. outlier_weight: 0.15); --particles and --injection win")
-    p.add_argument("--samples", type=int, default=1000, help="posterior samples per frame (M)")
+    p.add_argument("--samples", type=positive_int, default=1000, help="posterior samples per frame (M)")
     p.add_argument("--proposal", choices=["cvae", "uniform"], default="cvae")
     p.add_argument("--injection", choices=["augmented", "constant", "none"], default=None,
                    help="re-injection rule (default: --filter-config's, else augmented)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames", type=int, default=None, help="only the first N frames")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--frames", type=positive_int, default=None, help="only the first N frames")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     add_sampling_args(p)
+    add_overwrite_arg(p)
     p.add_argument("--no-progress", action="store_true")
     add_rerun_args(p)
     return p
 
 
 def run(args) -> int:
-    from reloc.cli.args import filter_config
+    from reloc.cli.args import check_filter_resources, check_importance_flag, filter_config, output_set
+    from reloc.localization.pipeline import config_path_of
+
+    fcfg = filter_config(args, injection=args.injection)
+    check_importance_flag(args)
+    check_filter_resources(args, fcfg, checkpoint_samples=args.checkpoint != "oracle")
+    outputs = output_set(args, {"--rrd": args.rrd, "--json": args.json, "--json (config)": config_path_of(args.json),
+                                "--tum": args.tum, "--figure": args.figure},
+                         {"--checkpoint": args.checkpoint, "--sequence": args.sequence,
+                          "--filter-config": args.filter_config}, labels={"--json (config)": "--json"})
+    with outputs:
+        metrics = _run(args, fcfg, outputs)
+        outputs.commit()
+    print_summary(metrics)
+    return 0
+
+
+def _run(args, fcfg, outputs) -> dict:
+    from reloc.cli.args import check_filter_resources
     from reloc.localization.pipeline import LocalizeConfig, localize, log_scene, write_outputs
     from reloc.localization.sources import open_localize_sequence, open_sample_source
-    from reloc.visualization.recording import make_recorder_from_args
+    from reloc.visualization.recording import make_recorder
 
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, seed=args.seed,
-                         importance_factor=args.importance_factor, filter=filter_config(args, injection=args.injection))
+                         importance_factor=args.importance_factor, filter=fcfg)
     samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
                                     precision=args.precision, importance_factor=cfg.importance_factor)
     cfg.importance_factor = getattr(samples, "importance_factor", 1)  # the setting used, in the outputs
-    recorder = make_recorder_from_args(args, recording_name=seq.name)
+    if args.importance_factor is None and cfg.importance_factor > 1:  # the checkpoint's own: before sampling
+        check_filter_resources(args, fcfg, checkpoint_samples=True, importance_factor=cfg.importance_factor)
+    recorder = make_recorder(outputs.tmp("--rrd") if "--rrd" in outputs else None, connect=args.connect,
+                             serve=args.serve, recording_name=seq.name, label=f"--rrd {args.rrd}")
     with recorder:
         log_scene(recorder, seq)
         result = localize(seq, samples, cfg, recorder=recorder, progress=not args.no_progress,
                           max_frames=args.frames)
         recorder.wait_while_serving()
-    write_outputs(result, cfg, json_path=args.json, tum_path=args.tum, figure_path=args.figure,
-                  extra_config={"checkpoint": args.checkpoint, "sequence": args.sequence}, checkpoint=args.checkpoint)
-    print_summary(result.metrics)
-    return 0
+    write_outputs(result, cfg, outputs, extra_config={"checkpoint": args.checkpoint, "sequence": args.sequence},
+                  checkpoint=args.checkpoint)
+    return result.metrics
 
 
 def print_summary(m: dict) -> None:

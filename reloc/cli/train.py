@@ -22,7 +22,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=[r.name for r in recipes], metavar="RECIPE",
                    help="training recipe, listed below (default: cpu without a GPU, paper with one)")
     p.add_argument("--config", type=Path, help="YAML with 'model:' / 'train:' / 'sample:' overrides on the recipe")
-    p.add_argument("--method", default="cvae", help="pose posterior to train (default: cvae, the paper's)")
+    p.add_argument("--method", help="pose posterior to train (default: cvae, the paper's; on --resume the "
+                   "checkpoint's)")
     p.add_argument("--iters", type=int, help="number of iterations (overrides the config)")
     p.add_argument("--seed", type=int, help="base seed of every generator (overrides the config)")
     p.add_argument("--val", metavar="SPEC", help="held-out data for validation recall (synthetic: automatic)")
@@ -38,8 +39,13 @@ def run(args) -> int:
     from reloc.config import default_recipe, load_recipe, load_yaml
     from reloc.device import resolve_device
     from reloc.errors import InputError
+    from reloc.models.checkpoint import yaml_path
     from reloc.training.train import train
+    from sequences.atomic import check_output
 
+    if args.config is not None:  # the other inputs (--data, --val, --backbone-weights) are checked by train()
+        for path in (args.out, yaml_path(args.out)):
+            check_output(path, flag="--out", overwrite=True, inputs={"--config": args.config})
     model_cfg, train_cfg, sample_cfg = None, None, None
     if args.resume:
         given = [flag for flag, value in (("--preset", args.preset), ("--config", args.config), ("--seed", args.seed),

@@ -27,7 +27,7 @@ from reloc.config import (
 )
 from reloc.data import images_to_batch, to_float
 from reloc.device import bf16_is_fast
-from reloc.errors import InputError
+from reloc.errors import CheckpointError, InputError
 from reloc.models.base import PosePosterior
 from reloc.models.resnet import fold_batchnorm
 
@@ -158,7 +158,18 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
     R, t_n = model.sample_from_features(feats, n * int(importance_factor), generator)
     if importance_factor > 1:
         R, t_n = importance_resample(model, feats.float(), R, t_n, n, generator)
-    return R, model.denormalize_t(t_n)
+    t = model.denormalize_t(t_n)
+    require_finite_poses(model, R, t)
+    return R, t
+
+
+def require_finite_poses(model: PosePosterior, R_BN33: torch.Tensor, t_BN3: torch.Tensor) -> None:
+    """Refuse samples holding NaN or inf (weights that overflow): nothing downstream can score or store them."""
+    bad_B = ~(torch.isfinite(R_BN33).flatten(1).all(1) & torch.isfinite(t_BN3).flatten(1).all(1))
+    if bool(bad_B.any()):
+        where = getattr(model, "checkpoint_path", None) or f"the {model.method} model"
+        raise CheckpointError(f"{where}: the model gives non-finite poses (NaN or inf) for {int(bad_B.sum())} of "
+                              f"{len(bad_B)} image(s); its weights overflow on this input (a diverged training?)")
 
 
 @torch.inference_mode()

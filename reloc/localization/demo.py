@@ -17,6 +17,8 @@ from pathlib import Path
 from reloc.config import ModelConfig, SampleConfig, TrainConfig, load_recipe
 from reloc.errors import InputError
 from reloc.localization.pipeline import LocalizeConfig
+from sequences.atomic import OutputSet
+from sequences.errors import OutputError
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 SHIPPED_CHECKPOINT = ASSETS / "demo_ceiling.pt"
@@ -68,8 +70,28 @@ def shipped_provenance() -> dict:
         raise InputError(f"{SHIPPED_PROVENANCE}: cannot read the shipped checkpoint's provenance ({exc})") from exc
 
 
+DEMO_OUTPUTS = {"--rrd": "demo.rrd", "--json": "demo.json", "--json (config)": "demo.config.json",
+                "--tum": "demo.tum", "--figure": "demo.png", "summary": "demo_summary.json"}
+
+
 def run_demo(out: str | Path, cfg: DemoConfig | None = None, *, device: str = "auto", retrain: bool = False,
-             progress: bool = True, recorder_kwargs: dict | None = None) -> dict:
+             progress: bool = True, recorder_kwargs: dict | None = None, overwrite: bool = False) -> dict:
+    """Run the demo into the folder ``out``. Its outputs (``DEMO_OUTPUTS``) are checked before any work (an
+    existing one is refused unless ``overwrite``) and appear together at the end; ``out/cache`` keeps a
+    retrained model between runs."""
+    cfg = cfg or DemoConfig()
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {out}: a file is in the way of the output folder")
+    outputs = OutputSet({flag: out / name for flag, name in DEMO_OUTPUTS.items()}, overwrite=overwrite,
+                        labels=dict.fromkeys(DEMO_OUTPUTS, "--out"))
+    with outputs:
+        summary = _run_demo(out, outputs, cfg, device, retrain, progress, recorder_kwargs)
+        outputs.commit()
+    return summary
+
+
+def _run_demo(out, outputs, cfg, device, retrain, progress, recorder_kwargs) -> dict:
     from reloc.device import resolve_device
     from reloc.evaluation.evaluate import evaluate, protocol_gamma
     from reloc.localization.pipeline import SampleSource, localize, log_scene, write_outputs
@@ -79,9 +101,6 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, *, device: str = "a
     from reloc.visualization.recording import make_recorder
     from sequences.synthetic import make_scene
 
-    cfg = cfg or DemoConfig()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     dev = resolve_device(device)
     t0 = time.perf_counter()
     trained = False
@@ -110,13 +129,13 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, *, device: str = "a
                            importance_factor=cfg.localize.importance_factor)
     lcfg = replace(cfg.localize, importance_factor=samples.importance_factor)  # the setting used, in the outputs
     t1 = time.perf_counter()
-    with make_recorder(out / "demo.rrd", recording_name="cvae-reloc demo", **(recorder_kwargs or {})) as rec:
+    with make_recorder(outputs.tmp("--rrd"), recording_name="cvae-reloc demo", label=str(out / "demo.rrd"),
+                       **(recorder_kwargs or {})) as rec:
         log_scene(rec, seq)
         result = localize(seq, samples, lcfg, recorder=rec, progress=progress)
         rec.wait_while_serving()
     localize_s = time.perf_counter() - t1
-    write_outputs(result, lcfg, json_path=out / "demo.json", tum_path=out / "demo.tum",
-                  figure_path=out / "demo.png", extra_config={"demo": asdict(cfg), "checkpoint": str(ckpt)},
+    write_outputs(result, lcfg, outputs, extra_config={"demo": asdict(cfg), "checkpoint": str(ckpt)},
                   checkpoint=ckpt)
     summary = {
         "checkpoint": str(ckpt),
@@ -129,5 +148,5 @@ def run_demo(out: str | Path, cfg: DemoConfig | None = None, *, device: str = "a
         "filter": {k: v for k, v in result.metrics.items() if k != "per_frame"},
         "provenance": provenance(ckpt),
     }
-    write_json(out / "demo_summary.json", summary)
+    write_json(outputs.tmp("summary"), summary)
     return summary

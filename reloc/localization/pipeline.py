@@ -22,6 +22,7 @@ from reloc.errors import InputError
 from reloc.evaluation.trajectory import pose_errors, sequence_metrics
 from reloc.outputs import provenance, write_json
 from reloc.visualization.recording import FrameLog, NullRecorder
+from sequences.atomic import OutputSet
 from sequences.base import Frame, Sequence
 from sequences.tum import write_tum
 
@@ -273,21 +274,30 @@ def longest_run(flags) -> int:
     return best
 
 
-def write_outputs(result: LocalizeResult, cfg: LocalizeConfig, *, json_path=None, tum_path=None,
-                  figure_path=None, extra_config: dict | None = None, checkpoint=None) -> None:
-    """The run's JSON, its config beside it, the TUM trajectory and the summary figure."""
-    if json_path is not None:
-        write_json(json_path, result.metrics)
-        write_json(Path(json_path).with_suffix(".config.json"), {"localize": asdict(cfg), **(extra_config or {}),
-                                                                 "provenance": provenance(checkpoint)})
-    if tum_path is not None:
+OUTPUT_FLAGS = ("--json", "--json (config)", "--tum", "--figure")  # the files write_outputs writes
+
+
+def config_path_of(json_path: str | Path | None) -> Path | None:
+    """Where a run's configuration goes: beside its JSON, ``X.config.json``."""
+    return None if json_path is None else Path(json_path).with_suffix(".config.json")
+
+
+def write_outputs(result: LocalizeResult, cfg: LocalizeConfig, outputs: OutputSet, *,
+                  extra_config: dict | None = None, checkpoint=None) -> None:
+    """The run's JSON, its config beside it, the TUM trajectory and the summary figure, each written to its
+    temporary name in ``outputs`` (flags ``OUTPUT_FLAGS``; the caller commits them with the rest)."""
+    if "--json" in outputs:
+        write_json(outputs.tmp("--json"), result.metrics)
+        write_json(outputs.tmp("--json (config)"), {"localize": asdict(cfg), **(extra_config or {}),
+                                                    "provenance": provenance(checkpoint)})
+    if "--tum" in outputs:
         ok = np.all(np.isfinite(result.T_est_N44), axis=(1, 2))
-        write_tum(tum_path, result.timestamps_N[ok], result.T_est_N44[ok])
-    if figure_path is not None:
+        write_tum(outputs.tmp("--tum"), result.timestamps_N[ok], result.T_est_N44[ok])
+    if "--figure" in outputs:
         from reloc.visualization.figures import summary_figure
 
         pf = result.metrics["per_frame"]
-        summary_figure(figure_path, result.T_gt_N44[:, :3, 3], result.T_est_N44[:, :3, 3],
+        summary_figure(outputs.tmp("--figure"), result.T_gt_N44[:, :3, 3], result.T_est_N44[:, :3, 3],
                        np.array([r["t_err_m"] for r in pf]), np.array([r["r_err_deg"] for r in pf]),
                        result.snapshots, result.events, title=f"{result.metrics['sequence']}: "
                        f"{result.metrics['proposal']} proposal, {result.metrics['injection']} injection")

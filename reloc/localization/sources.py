@@ -6,17 +6,20 @@ from urllib.parse import parse_qsl
 
 from reloc.errors import InputError
 
-# Keys of a synthetic sequence spec that shape the trajectory rather than the scene.
+# Keys of a synthetic sequence spec that shape the trajectory rather than the scene, and what they take
+# (sequences._common.checked_number's kind / lo / hi; nuisances is true or false, kidnap_at a frame index).
 SEQUENCE_KEYS = {"frames": 300, "seed": 0, "kidnap_at": None, "rate_hz": None, "nuisances": False}
+SEQUENCE_RULES = {"frames": {"kind": int, "lo": 1, "hi": 1_000_000}, "seed": {"kind": int, "lo": 0, "hi": 2**63 - 1},
+                  "rate_hz": {"lo": 0, "lo_open": True}}
 
 
 def open_localize_sequence(spec: str):
     """A path any reader opens, or ``synthetic:ceiling?layout_seed=0&frames=300&seed=3&kidnap_at=150``."""
-    from reloc.data import _parse_value, is_synthetic, open_data
+    from reloc.data import _parse_value, is_synthetic, make_spec_scene, open_data, spec_option
 
     if not is_synthetic(spec):
         return open_data(spec)
-    from sequences.synthetic import Nuisances, make_scene
+    from sequences.synthetic import Nuisances
 
     body = spec[len("synthetic:"):]
     name, _, query = body.partition("?")
@@ -25,10 +28,19 @@ def open_localize_sequence(spec: str):
     except ValueError as exc:
         raise InputError(f"{spec!r}: options must read key=value&key=value") from exc
     seq_opts = {k: options.pop(k, default) for k, default in SEQUENCE_KEYS.items()}
-    scene = make_scene(name, **options)
-    kwargs = {"rate_hz": float(seq_opts["rate_hz"])} if seq_opts["rate_hz"] else {}
-    return scene.sequence(int(seq_opts["frames"]), seed=int(seq_opts["seed"]),
-                          kidnap_at=None if seq_opts["kidnap_at"] is None else int(seq_opts["kidnap_at"]),
+    for key, rule in SEQUENCE_RULES.items():
+        if seq_opts[key] is not None:
+            seq_opts[key] = spec_option(spec, key, seq_opts[key], **rule)
+    frames, kidnap_at = seq_opts["frames"], seq_opts["kidnap_at"]
+    if kidnap_at is not None:
+        kidnap_at = spec_option(spec, "kidnap_at", kidnap_at, kind=int, lo=1, hi=max(1, frames - 1))
+        if frames < 2:
+            raise InputError(f"{spec!r}: option kidnap_at: needs frames >= 2, got frames={frames}")
+    if not isinstance(seq_opts["nuisances"], bool):
+        raise InputError(f"{spec!r}: option nuisances: expected true or false, got {seq_opts['nuisances']!r}")
+    scene = make_spec_scene(spec, name, options)
+    kwargs = {"rate_hz": seq_opts["rate_hz"]} if seq_opts["rate_hz"] is not None else {}
+    return scene.sequence(frames, seed=seq_opts["seed"], kidnap_at=kidnap_at,
                           nuisances=Nuisances.realistic() if seq_opts["nuisances"] else None, **kwargs)
 
 

@@ -5,8 +5,10 @@ A checkpoint is a ``torch.save`` dict: ``format``, ``format_version``, ``method`
 ``model_state``, and for resuming ``optimizer_state``,
 ``iteration``, ``rng`` (every generator's state), ``history`` (logged losses and validation recalls);
 plus ``inference_precision`` (the bf16 decision, see reloc.inference.sampling) and ``data`` (the training specs).
-It is written atomically, with the configuration also as YAML beside it (``CKPT.yaml``).
-Loading uses ``weights_only=True``: a checkpoint can hold tensors and plain data, never code.
+It is written atomically, with the configuration also as YAML beside it (``CKPT.yaml``); a failed write
+(no space, no permission) leaves the previous file as it was and raises OutputError naming the path.
+Loading uses ``weights_only=True``: a checkpoint can hold tensors and plain data, never code. Weights holding
+NaN or inf are refused both ways: never written, and never loaded.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from reloc.config import ModelConfig, SampleConfig, TrainConfig, from_dict, to_d
 from reloc.errors import CheckpointError, RelocError
 from reloc.models import METHODS, build_model
 from reloc.models.base import PoseNormalization, PosePosterior
-from sequences.atomic import atomic_output
+from sequences.atomic import atomic_output, likely_write_failure
+from sequences.errors import OutputError
 
 FORMAT = "cvae-reloc-checkpoint"
 FORMAT_VERSION = 1
@@ -31,13 +34,27 @@ def yaml_path(path: str | Path) -> Path:
     return path.with_name(path.name + ".yaml")
 
 
+def first_nonfinite(state: dict[str, torch.Tensor]) -> str | None:
+    """The name of the first floating-point tensor of ``state`` holding NaN or inf, or None."""
+    for name, t in state.items():
+        if isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            return name
+    return None
+
+
 def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConfig,
                     sample_cfg: SampleConfig | None = None, *, iteration: int,
                     optimizer: torch.optim.Optimizer | None = None, rng: dict | None = None,
                     history: dict | None = None, data: list[str] | None = None,
-                    inference_precision: str = "fp32") -> Path:
-    """Write ``path`` (and ``path.yaml`` with the configuration) atomically."""
+                    inference_precision: str = "fp32", yaml_to: str | Path | None = None,
+                    label: str | None = None) -> Path:
+    """Write ``path`` (and ``path.yaml``, or ``yaml_to``, with the configuration) atomically; refuses
+    non-finite weights. ``label``: how errors name the file (when ``path`` is a run's temporary name)."""
     path = Path(path)
+    label = label or str(path)
+    bad = first_nonfinite(model.state_dict())
+    if bad is not None:
+        raise CheckpointError(f"{label}: not written: weight {bad} holds NaN or inf")
     meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -54,8 +71,12 @@ def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConf
                    optimizer_state=optimizer.state_dict() if optimizer is not None else None,
                    rng=rng or {}, history=history or {})
     with atomic_output(path) as tmp:
-        torch.save(payload, tmp)
-    with atomic_output(yaml_path(path)) as tmp:
+        try:
+            torch.save(payload, tmp)
+        except RuntimeError as exc:  # torch's zip writer reports a failed write (e.g. a full disk) this way
+            raise OutputError(f"{label}: cannot write: {likely_write_failure(tmp)}; the previous file, if any, "
+                              "is left as it was") from exc
+    with atomic_output(yaml_to or yaml_path(path)) as tmp:
         tmp.write_text(yaml.safe_dump(meta, sort_keys=False))
     return path
 
@@ -82,6 +103,11 @@ def read_checkpoint(path: str | Path) -> dict:
     if ckpt["method"] not in METHODS:
         raise CheckpointError(f"{path} [method]: unknown method {ckpt['method']!r}; this code knows "
                               f"{', '.join(sorted(METHODS))}")
+    if isinstance(ckpt["model_state"], dict):
+        bad = first_nonfinite(ckpt["model_state"])
+        if bad is not None:
+            raise CheckpointError(f"{path} [model_state.{bad}]: weights hold NaN or inf (the training that wrote "
+                                  "them diverged); use an earlier checkpoint")
     return ckpt
 
 
@@ -140,6 +166,7 @@ def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
     model.data_specs = list(ckpt.get("data", []))  # what it was trained on (e.g. a synthetic scene's spec)
     model.sample_config = sample_config_from(ckpt, path)
     model.train_config = train_cfg  # how it was trained (benchmarks/fit_critic.py continues from it)
+    model.checkpoint_path = Path(path)  # named in errors about what the model computes
     return model
 
 
@@ -148,11 +175,21 @@ def load_checkpoint(path: str | Path, device: torch.device | str = "cpu") -> Pos
     return model_from(read_checkpoint(path), path).to(device).eval()
 
 
-def export_inference(src: str | Path, dst: str | Path) -> Path:
+def export_inference(src: str | Path, dst: str | Path, *, outputs=None) -> Path:
     """A copy of checkpoint ``src`` with what inference needs only: configs, normalisation and weights (no
     optimiser state, generator states or history), in the same format (it loads like any checkpoint, and cannot
-    be resumed). Retired training options are dropped on the way, as at every load."""
+    be resumed). Retired training options are dropped on the way, as at every load.
+
+    ``outputs``: a ``sequences.atomic.OutputSet`` holding ``--out`` and ``--out (config)`` (the CLI's): the two
+    files appear together, or neither."""
     ckpt = read_checkpoint(src)
     model = model_from(ckpt, src)
-    return save_checkpoint(dst, model, model.train_config, model.sample_config, iteration=int(ckpt.get("iteration", 0)),
-                           data=model.data_specs, inference_precision=model.inference_precision)
+    kwargs = dict(iteration=int(ckpt.get("iteration", 0)), data=model.data_specs,
+                  inference_precision=model.inference_precision)
+    if outputs is None:
+        return save_checkpoint(dst, model, model.train_config, model.sample_config, **kwargs)
+    with outputs:
+        save_checkpoint(outputs.tmp("--out"), model, model.train_config, model.sample_config,
+                        yaml_to=outputs.tmp("--out (config)"), label=f"--out {dst}", **kwargs)
+        outputs.commit()
+    return Path(dst)

@@ -7,7 +7,12 @@ follows ``TrainConfig.beta_at``. AdamW. Augmentation on training batches only.
 Randomness: one base seed; every source has its own generator derived from (seed, rank, source): poses or
 frame order, crops, photometric jitter, latents; model initialisation is seeded inside ``fork_rng`` so the
 global RNG is never touched. All generator states go into the checkpoint, so ``resume=True`` continues
-exactly the trajectory an uninterrupted run would have taken.
+exactly the trajectory an uninterrupted run would have taken. A resumed run must name the same data and
+method as the checkpoint, and the checkpoint must hold its optimiser and generator states.
+
+Divergence: the loss is checked before every optimiser step (both stages) and the weights before every
+checkpoint; the first non-finite value stops training with TrainingDivergedError, leaving the last good
+checkpoint as it was.
 
 Distributed: run the same command under ``torchrun --nproc_per_node=K``; the process group is created
 from the environment (gloo on CPU, nccl on CUDA), the model is wrapped in DistributedDataParallel, each
@@ -17,6 +22,7 @@ validates, writes checkpoints and shows progress. ``batch_size`` is per process.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -25,20 +31,30 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+import yaml
 from tqdm import tqdm
 
 from reloc.config import ModelConfig, SampleConfig, TrainConfig
 from reloc.data import is_synthetic, open_eval_data, open_scene, to_float
 from reloc.device import bf16_is_fast, resolve_device
-from reloc.errors import InputError
+from reloc.errors import CheckpointError, InputError, TrainingDivergedError
 from reloc.evaluation.evaluate import evaluate
 from reloc.evaluation.metrics import THRESHOLDS, threshold_key
 from reloc.models import build_model
 from reloc.models.base import PosePosterior
-from reloc.models.checkpoint import configs_from, model_from, read_checkpoint, sample_config_from, save_checkpoint
+from reloc.models.checkpoint import (
+    configs_from,
+    first_nonfinite,
+    model_from,
+    read_checkpoint,
+    sample_config_from,
+    save_checkpoint,
+    yaml_path,
+)
 from reloc.models.resnet import load_torchvision_weights
 from reloc.outputs import provenance
 from reloc.training.streams import augment, make_stream
+from sequences.atomic import check_output
 
 BF16_RECALL_TOLERANCE = 0.01
 SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4, "critic": 5, "critic_pool": 6}
@@ -94,15 +110,16 @@ def _validation_frames(data: list[str], val: str | None, train_cfg: TrainConfig)
 
 def train(data: list[str], out: str | Path, model_cfg: ModelConfig | None = None,
           train_cfg: TrainConfig | None = None, sample_cfg: SampleConfig | None = None, *,
-          method: str = "cvae", iters: int | None = None,
+          method: str | None = None, iters: int | None = None,
           val: str | None = None, device: str | torch.device = "auto", resume: bool = False,
           overwrite: bool = False, backbone_weights: str | Path | None = None,
           progress: bool = False) -> TrainResult:
     """Train on ``data`` (data specs, see reloc.data) and write the checkpoint ``out``.
 
+    ``method``: the pose posterior to build (None: "cvae", or the checkpoint's when resuming).
     With ``resume=True`` the model, optimiser, iteration, generator states and configs come from ``out``;
-    ``iters`` (if given) replaces the stored iteration count. Otherwise ``out`` must not exist unless
-    ``overwrite``.
+    ``iters`` (if given) replaces the stored iteration count; ``data`` and ``method`` must be the stored ones.
+    Otherwise ``out`` must not exist unless ``overwrite``. ``out`` is checked writable before any work.
     """
     out = Path(out)
     device = resolve_device(device)
@@ -113,21 +130,38 @@ def train(data: list[str], out: str | Path, model_cfg: ModelConfig | None = None
     try:
         return _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, device, resume, overwrite,
                       backbone_weights, progress, ctx)
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: what is on disk is the last complete checkpoint
+        exc.kept = _kept_on_disk(out)
+        raise
     finally:
         if ctx.owns_group:
             dist.destroy_process_group()
 
 
+def _kept_on_disk(out: Path) -> str:
+    """What an interrupted training leaves: the last complete checkpoint (a checkpoint being written when the
+    signal came is a temporary file, removed), or nothing."""
+    try:
+        iteration = yaml.safe_load(yaml_path(out).read_text())["iteration"]
+    except (OSError, ValueError, TypeError, KeyError, yaml.YAMLError):
+        return f"no checkpoint written to {out}"
+    return f"kept {out} from iteration {iteration} (--resume continues it)"
+
+
 def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, device, resume, overwrite, backbone_weights,
            progress, ctx: DistContext) -> TrainResult:
     ckpt = None
+    check_outputs([out, yaml_path(out)], data, {"--val": val, "--backbone-weights": backbone_weights})
+    if not resume and out.exists() and not overwrite:
+        raise InputError(f"{out}: already exists; pass --resume to continue it or choose another --out")
     if resume:
         ckpt = read_checkpoint(out)
+        check_resumable(ckpt, out, data, method)
         model_cfg, train_cfg, _ = configs_from(ckpt, out)
         sample_cfg = sample_config_from(ckpt, out)
         method = ckpt["method"]
-    elif out.exists() and not overwrite:
-        raise InputError(f"{out}: already exists; pass --resume to continue it or choose another --out")
+    method = method or "cvae"
+    existed = out.exists()
     model_cfg = model_cfg or ModelConfig()
     train_cfg = train_cfg or TrainConfig()
     sample_cfg = sample_cfg or SampleConfig()
@@ -170,7 +204,11 @@ def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, devi
         if rng is None:
             raise InputError(f"{out}: no generator state for rank {ctx.rank}; resume with the same number of "
                              f"processes as the run that wrote it")
-        stream.load_state_dict(rng["stream"])
+        try:
+            stream.load_state_dict(rng["stream"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{out} [rng]: its generator state does not fit the data {data} "
+                                  f"({type(exc).__name__}: {exc})") from None
         for name, g in gens.items():
             if name in rng:  # checkpoints written before the critic existed hold no "critic" state
                 g.set_state(rng[name])
@@ -193,7 +231,18 @@ def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, devi
         dist.all_gather_object(gathered, local)
         return {f"rank{r}": s for r, s in enumerate(gathered)}
 
+    saved = {"iteration": start if ckpt is not None else None}  # the last good checkpoint in ``out``
+
+    def kept() -> str:
+        if saved["iteration"] is not None:
+            return f"kept {out} from iteration {saved['iteration']} (--resume continues from it)"
+        return f"no checkpoint written ({out} left as it was)" if existed else f"no checkpoint written to {out}"
+
     def checkpoint(iteration: int, precision: str = "fp32") -> None:
+        bad = first_nonfinite(model.state_dict())
+        if bad is not None:  # a step with finite loss but overflowing gradients
+            raise TrainingDivergedError(f"training diverged: weight {bad} is non-finite at iteration {iteration} "
+                                        f"(lr {optimizer.param_groups[0]['lr']:g}); {kept()}")
         if ctx.world_size > 1:
             # DDP broadcasts BatchNorm statistics from rank 0 before each forward; after the last step each
             # rank holds its own batch's update, so share rank 0's now (what the next forward would do).
@@ -203,6 +252,22 @@ def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, devi
         if ctx.is_main:
             save_checkpoint(out, model, train_cfg, sample_cfg, iteration=iteration, optimizer=optimizer, rng=states,
                             history=history, data=list(data), inference_precision=precision)
+        saved["iteration"] = iteration
+
+    def require_finite(it: int, lr: float, loss: torch.Tensor, terms: dict[str, torch.Tensor]) -> None:
+        """Stop before the optimiser step at the first non-finite loss (every rank agrees, so none waits)."""
+        ok = torch.isfinite(loss.detach())
+        if ctx.world_size > 1:
+            flag = (~ok).to(torch.float32).reshape(1)
+            dist.all_reduce(flag)
+            ok = flag.item() == 0
+        if bool(ok):
+            return
+        values = {k: float(v.detach()) if isinstance(v, torch.Tensor) else float(v) for k, v in terms.items()}
+        bad = {k: v for k, v in values.items() if not math.isfinite(v)}
+        what = ", ".join(f"{k} {v}" for k, v in bad.items()) or "on another process"
+        raise TrainingDivergedError(f"training diverged at iteration {it + 1}: non-finite loss ({what}) at "
+                                    f"lr {lr:g}; {kept()}")
 
     # Only a model with an importance critic takes (and draws from) the critic's generator.
     has_critic = getattr(model, "critic", None) is not None
@@ -219,8 +284,8 @@ def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, devi
             if pool is None and train_cfg.critic_pool:  # made again, identically, when a run resumes here
                 pool = CriticPool(model, data, model_cfg, train_cfg, device, ctx)
             batch = pool.batch(train_cfg.batch_size, gens["critic"]) if pool else stream.next_batch()
-            row = critic_step(model, batch, optimizer, train_cfg, it - train_cfg.iters, gens["critic"],
-                              device, ctx)
+            row = critic_step(model, batch, optimizer, train_cfg, it - train_cfg.iters, gens["critic"], device, ctx,
+                              check=lambda lr, loss, it=it: require_finite(it, lr, loss, {"critic": loss}))
             done = it + 1
             if done % train_cfg.log_every == 0 or done == total:
                 history["loss"].append({"iter": done, **row})
@@ -238,6 +303,7 @@ def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, devi
         x = x.contiguous(memory_format=torch.channels_last)
         loss, terms = net(x, batch.R_B33.to(device), batch.t_B3.to(device), step=it, cfg=train_cfg,
                           generator=gens["latent"], **extra)
+        require_finite(it, lr, loss, {"loss": loss, **terms})
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -319,13 +385,15 @@ class CriticPool:
 
 
 def critic_step(model: PosePosterior, batch, optimizer: torch.optim.Optimizer, train_cfg: TrainConfig,
-                stage_step: int, generator: torch.Generator, device: torch.device, ctx: DistContext) -> dict:
+                stage_step: int, generator: torch.Generator, device: torch.device, ctx: DistContext,
+                check=None) -> dict:
     """One step of the critic stage (``TrainConfig.critic_iters``): the critic's loss against the frozen CVAE.
 
     Features and negatives as at test time: eval mode (BatchNorm's running statistics), the images as rendered
     (no augmentation). Only the critic's parameters get gradients, so the shared optimiser (AdamW skips a
     parameter without one) moves nothing else. Under DDP the critic's gradients are averaged here by hand:
-    this step bypasses the DDP wrapper, whose forward is the CVAE's loss.
+    this step bypasses the DDP wrapper, whose forward is the CVAE's loss. ``check(lr, loss)`` runs before the
+    step (the trainer stops there at a non-finite loss).
     """
     model.eval()
     for group in optimizer.param_groups:
@@ -339,6 +407,8 @@ def critic_step(model: PosePosterior, batch, optimizer: torch.optim.Optimizer, t
     loss = model.critic_loss(feats, batch.R_B33.to(device), model.normalize_t(batch.t_B3.to(device)),
                              train_cfg.critic_negatives, generator, train_cfg.critic_jitter_t,
                              train_cfg.critic_jitter_deg)
+    if check is not None:
+        check(optimizer.param_groups[0]["lr"], loss)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if ctx.world_size > 1:
@@ -348,6 +418,38 @@ def critic_step(model: PosePosterior, batch, optimizer: torch.optim.Optimizer, t
                 p.grad /= ctx.world_size
     optimizer.step()
     return {"lr": optimizer.param_groups[0]["lr"], "critic": float(loss.detach())}
+
+
+def check_outputs(paths: list[Path], data: list[str], inputs: dict) -> None:
+    """Refuse, before any work, a checkpoint path (or its YAML) that cannot be written or is an input."""
+    for path in paths:
+        check_output(path, flag="--out", overwrite=True, inputs=inputs)
+        for spec in data:  # one check per spec: ``inputs`` maps each flag to one path
+            if not is_synthetic(spec):
+                check_output(path, flag="--out", overwrite=True, inputs={"--data": str(spec).partition("?")[0]})
+
+
+def _spec_key(spec: str) -> str:
+    """A data spec with its path made absolute (the same data named from another folder compares equal)."""
+    if is_synthetic(spec):
+        return spec
+    path, sep, query = str(spec).partition("?")
+    return str(Path(spec).resolve()) if Path(spec).exists() or not sep else str(Path(path).resolve()) + sep + query
+
+
+def check_resumable(ckpt: dict, path: Path, data: list[str], method: str | None) -> None:
+    """A resumed run continues the stored one: same data, same method, and the states to continue from."""
+    stored = list(ckpt.get("data") or [])
+    given = [str(d) for d in data]
+    if stored and stored != given and [_spec_key(s) for s in stored] != [_spec_key(s) for s in given]:
+        raise InputError(f"--data: {path} was trained on {stored}; got {given} (a resumed run keeps its data)")
+    if method is not None and method != ckpt["method"]:
+        raise InputError(f"--method: {path} was trained with {ckpt['method']!r}; got {method!r} "
+                         "(a resumed run keeps its method; leave --method out)")
+    missing = [k for k in ("optimizer_state", "rng") if not ckpt.get(k)]
+    if missing:
+        raise CheckpointError(f"{path}: holds no training state ({', '.join(missing)}), e.g. a copy from "
+                              "`reloc export`; it cannot be resumed: resume the checkpoint it came from")
 
 
 def choose_precision(model: PosePosterior, frames, train_cfg: TrainConfig, device: torch.device

@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import re
+import resource
 import socket
 import sys
 import time
@@ -38,9 +40,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from reloc.errors import RelocError
+from reloc.errors import RecordingWedgedError, RelocError
 from sequences.atomic import atomic_output
 from sequences.base import Intrinsics
+from sequences.errors import OutputError
 
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 
@@ -125,6 +128,12 @@ class RecordingConfig:
     max_texture_px: int = 2048  # a larger scene texture is downsampled to this longest side
     axes_length_m: float = 1.0  # world axes drawn at the origin
     ceiling_alpha: int = 255  # opacity (0-255) of the textured scene plane
+    # The file sink writes in rerun's own thread, which on a full disk either stops (the file truncated) or
+    # blocks for ever. So the recorder watches the space left itself (free space, and the file-size limit of
+    # ulimit -f) before every frame, and stops with an error while more than this margin is left: at least
+    # min_free_mb, and 8 frames' worth of the largest frame so far.
+    min_free_mb: float = 8.0
+    flush_timeout_s: float = 60.0  # close(): the longest wait for the writer; past it the writer is wedged
 
 
 # --- blueprint ---------------------------------------------------------------------------------------------
@@ -273,9 +282,14 @@ class Recorder:
     enabled = True
 
     def __init__(self, rec: rr.RecordingStream, *, rrd_path: Path | None,
-                 tmp_stack: contextlib.ExitStack | None, serve_url: str | None, config: RecordingConfig):
+                 tmp_stack: contextlib.ExitStack | None, serve_url: str | None, config: RecordingConfig,
+                 tmp_path: Path | None = None, label: str | None = None):
         self._rec = rec
         self.rrd_path = rrd_path
+        self._tmp_path = tmp_path  # the file rerun writes (renamed to rrd_path by close())
+        self._label = label or (str(rrd_path) if rrd_path is not None else "")
+        self._last_size = 0
+        self._max_growth = 0
         self.serve_url = serve_url
         self.config = config
         self._stack = tmp_stack
@@ -329,6 +343,7 @@ class Recorder:
         plane never hides the robot; ``camera_bounds_lo_3`` / ``_hi_3`` (the box all camera positions lie
         in, e.g. ``scene.bounds_lo_3``) place it better.
         """
+        self._check_space()
         vc = getattr(rr.ViewCoordinates, view_coordinates, None) if view_coordinates.isupper() else None
         if vc is None:
             raise RecordingError(f"log_scene: view_coordinates {view_coordinates!r} is not a "
@@ -383,6 +398,7 @@ class Recorder:
         """Log one frame on the ``frame`` and ``time`` timelines."""
         if self._closed:
             raise RecordingError(f"frame {f.index}: recorder already closed")
+        self._check_space()
         if not self._blueprint_sent:
             self._send_blueprint(default_blueprint())
         rec = self._rec
@@ -505,6 +521,27 @@ class Recorder:
         return rr.Arrows3D(origins=np.concatenate(origins), vectors=np.concatenate(vectors), colors=colors,
                            radii=_ui(cfg.line_radius_px))
 
+    def _check_space(self) -> None:
+        """Stop (the temporary file removed by abort) while the disk still has room for rerun to finish."""
+        if self._tmp_path is None:
+            return
+        try:
+            size = self._tmp_path.stat().st_size
+            st = os.statvfs(self._tmp_path.parent)
+        except OSError:
+            return  # nothing to measure; a real failure shows at close()
+        self._max_growth = max(self._max_growth, size - self._last_size)
+        self._last_size = size
+        free = st.f_bavail * st.f_frsize
+        limit, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+        if limit != resource.RLIM_INFINITY:
+            free = min(free, limit - size)
+        need = max(self.config.min_free_mb * 1e6, 8 * self._max_growth)
+        if free < need:
+            self.abort()
+            raise OutputError(f"{self._label}: cannot write: no space left on the device ({free / 1e6:.1f} MB "
+                              f"left for the recording, {need / 1e6:.1f} MB needed to go on)")
+
     # - lifecycle -
 
     def close(self) -> None:
@@ -513,13 +550,28 @@ class Recorder:
             return
         if not self._blueprint_sent:
             self._send_blueprint(default_blueprint())
+        self._check_space()
         self._closed = True
         try:
-            self._rec.flush()
-        except RuntimeError as exc:  # a viewer sink that lost its connection; the file sink is unaffected
+            self._rec.flush(timeout_sec=self.config.flush_timeout_s)
+        except RuntimeError as exc:
             lost = exc
         else:
             lost = None
+        if lost is not None and self._tmp_path is not None and "timed out" in str(lost):
+            # The file writer is stuck on a failed write: disconnect() would wait for it for ever.
+            if self._stack is not None:
+                err = RecordingWedgedError("wedged")
+                self._stack.__exit__(type(err), err, None)  # removes the temporary file
+            raise RecordingWedgedError(f"{self._label}: cannot write: the recording's writer stopped responding "
+                                       f"for {self.config.flush_timeout_s:g} s (is the disk full?)") from lost
+        if lost is not None and self._tmp_path is not None and "File-writer" in str(lost):
+            self._rec.disconnect()
+            if self._stack is not None:
+                err = RecordingError("file writer failed")
+                self._stack.__exit__(type(err), err, None)
+            raise OutputError(f"{self._label}: cannot write: the recording's file writer failed (is the disk "
+                              "full?)") from lost
         self._rec.disconnect()  # finalises the file sink (footer) and closes viewer connections
         if self._stack is not None:
             self._stack.close()  # atomic_output renames the temporary file into place
@@ -588,6 +640,7 @@ def make_recorder(
     recording_name: str | None = None,
     overwrite: bool = True,
     config: RecordingConfig | None = None,
+    label: str | None = None,
 ) -> Recorder | NullRecorder:
     """A ``Recorder`` writing ``rrd_path`` and/or streaming to a viewer, or a ``NullRecorder`` if none asked.
 
@@ -596,6 +649,7 @@ def make_recorder(
     ``serve``: host a gRPC server on ``serve_port`` in this process (``recorder.serve_url``), plus the web
     viewer opened in a browser when ``open_browser`` (as rerun's ``--serve``); call ``wait_while_serving()``
     before ``close()`` to keep it up. Several sinks may be combined.
+    ``label``: how errors name the file (e.g. ``--rrd out.rrd`` when ``rrd_path`` is a run's temporary name).
     """
     if connect is True:
         connect = DEFAULT_CONNECT_URL
@@ -634,8 +688,12 @@ def make_recorder(
         except FileExistsError as exc:
             raise RecordingError(str(exc)) from exc
         sinks.append(rr.FileSink(tmp))
+    label = label or (str(final_path) if final_path is not None else None)
     try:
-        rec.set_sinks(*sinks)  # the blueprint follows with log_scene or the first frame
+        try:
+            rec.set_sinks(*sinks)  # the blueprint follows with log_scene or the first frame
+        except RuntimeError as exc:  # the file sink writes its header at once (e.g. no space left)
+            raise OutputError(f"{label}: cannot write: {exc}") from None
         rec.send_recording_name(recording_name or (final_path.stem if final_path else "localize"))
         if serve and open_browser:
             rr.serve_web_viewer(open_browser=True, connect_to=serve_url)
@@ -643,7 +701,8 @@ def make_recorder(
         if stack is not None:
             stack.__exit__(*sys.exc_info())
         raise
-    recorder = Recorder(rec, rrd_path=final_path, tmp_stack=stack, serve_url=serve_url, config=config)
+    recorder = Recorder(rec, rrd_path=final_path, tmp_stack=stack, serve_url=serve_url, config=config,
+                        tmp_path=tmp if final_path is not None else None, label=label)
     if stack is not None:
         finaliser = weakref.finalize(recorder, _remove_if_left, tmp)
         stack.callback(finaliser.detach)

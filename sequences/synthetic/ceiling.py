@@ -24,9 +24,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..base import Intrinsics
-from ..errors import SequenceError
 from ..odometry import OdometryNoise
-from .common import Nuisances, SceneSequence, SyntheticScene
+from .common import ConfigFieldError, Nuisances, SceneSequence, SyntheticScene, check_fields
 from .trajectory import TrajectoryConfig, kidnap, unicycle_trajectory
 
 
@@ -143,6 +142,22 @@ LANDMARKS = {
     "camera_dome": _lm_camera_dome, "access_panel": _lm_access_panel,
 }
 
+# Ranges of the config fields (checked_number's kind, lo, hi); symmetry_order and the heights are checked
+# in CeilingScene. The textures grow with the room and px_per_m: MAX_TEXTURE_PIXELS (about 1.2 GB while the
+# landmark layer is built in float32) bounds them.
+# Ranges of the config fields (checked_number's kind, lo, hi); symmetry_order and the heights are checked
+# in CeilingScene. The textures grow with the room and px_per_m: MAX_TEXTURE_PIXELS (about 1.2 GB while the
+# landmark layer is built in float32) bounds them.
+FIELD_RULES = {
+    "layout_seed": {"kind": int, "lo": 0}, "image_size": {"kind": int, "lo": 8, "hi": 2048},
+    "hfov_deg": {"lo": 0, "hi": 170, "lo_open": True}, "ceiling_height_m": {}, "camera_height_m": {},
+    "room_x_m": {"lo": 0, "lo_open": True}, "room_y_m": {"lo": 0, "lo_open": True},
+    "cell_m": {"lo": 0, "lo_open": True}, "px_per_m": {"kind": int, "lo": 1, "hi": 1000},
+    "symmetry_order": {"kind": int}, "n_landmarks": {"kind": int, "lo": 0, "hi": len(LANDMARKS)},
+    "tilt_std_deg": {"lo": 0}, "max_tilt_deg": {"lo": 0, "hi": 45},
+}
+MAX_TEXTURE_PIXELS = 50_000_000
+
 
 class CeilingScene(SyntheticScene):
     name = "ceiling"
@@ -150,14 +165,16 @@ class CeilingScene(SyntheticScene):
 
     def __init__(self, config: CeilingConfig | None = None):
         self.config = cfg = config or CeilingConfig()
+        check_fields("ceiling", cfg, FIELD_RULES)
         self.cell_px = round(cfg.cell_m * cfg.px_per_m)
         if abs(self.cell_px - cfg.cell_m * cfg.px_per_m) > 1e-9:
-            raise SequenceError(f"ceiling config: cell_m * px_per_m must be an integer, got "
-                                f"{cfg.cell_m * cfg.px_per_m}")
+            raise ConfigFieldError("ceiling", "cell_m", f"expected cell_m * px_per_m ({cfg.px_per_m}) to be an "
+                                   f"integer, got {cfg.cell_m * cfg.px_per_m:g}")
         if cfg.symmetry_order not in (1, 2, 4):
-            raise SequenceError(f"ceiling config: symmetry_order must be 1, 2 or 4, got {cfg.symmetry_order}")
-        if not 0 <= cfg.n_landmarks <= len(LANDMARKS):
-            raise SequenceError(f"ceiling config: n_landmarks must be in 0..{len(LANDMARKS)}")
+            raise ConfigFieldError("ceiling", "symmetry_order", f"expected 1, 2 or 4, got {cfg.symmetry_order!r}")
+        if not cfg.ceiling_height_m > cfg.camera_height_m:
+            raise ConfigFieldError("ceiling", "ceiling_height_m", f"expected a number above camera_height_m "
+                                   f"({cfg.camera_height_m}), got {cfg.ceiling_height_m!r}")
         n = cfg.image_size
         f = (n / 2) / math.tan(math.radians(cfg.hfov_deg) / 2)
         self.intrinsics = Intrinsics(f, f, (n - 1) / 2, (n - 1) / 2, n, n)
@@ -166,7 +183,12 @@ class CeilingScene(SyntheticScene):
         self.bounds_hi_3 = np.array([cfg.room_x_m, cfg.room_y_m, cfg.camera_height_m])
         # Radius of the ceiling patch in view, around the point above the camera, at the largest tilt.
         half_diag = math.atan(math.hypot((n / 2) / f, (n / 2) / f)) + math.radians(cfg.max_tilt_deg)
+        if half_diag >= math.radians(85):
+            raise ConfigFieldError("ceiling", "hfov_deg", f"with max_tilt_deg {cfg.max_tilt_deg} the view's "
+                                   f"corners reach {math.degrees(half_diag):.0f} degrees from the vertical; "
+                                   f"expected under 85 (hfov_deg {cfg.hfov_deg})")
         self.footprint_m = self.depth_m * math.tan(half_diag) + 0.05
+        self._check_texture_size()
         self._rots = [_rz_exact(k, cfg.symmetry_order) for k in range(cfg.symmetry_order)]
         self._step = 2 * math.pi / cfg.symmetry_order
         rng = np.random.default_rng([cfg.layout_seed, 101])
@@ -199,22 +221,40 @@ class CeilingScene(SyntheticScene):
         acc = sum(np.rot90(cell, k * 4 // order).astype(np.int32) for k in range(order))
         return (acc // order).astype(np.uint8)
 
-    def _build_background(self, rng):
+    def _background_tiles(self) -> int:
+        """Cells per side of the background texture: odd, so the origin is the centre of the middle cell."""
         cfg = self.config
+        extent = 2 * (cfg.cell_m / 2 * math.sqrt(2) + self.footprint_m) + 0.1
+        return 2 * math.ceil(extent / cfg.cell_m / 2) + 1
+
+    def _landmark_texture_shape(self) -> tuple[int, int]:
+        cfg = self.config
+        margin = self.footprint_m + 0.5
+        return round((cfg.room_y_m + 2 * margin) * cfg.px_per_m), round((cfg.room_x_m + 2 * margin) * cfg.px_per_m)
+
+    def _check_texture_size(self) -> None:
+        """Refuse a room, resolution or view that would need textures too large to hold (before any is made)."""
+        h, w = self._landmark_texture_shape()
+        pixels = h * w + (self._background_tiles() * self.cell_px) ** 2
+        if pixels > MAX_TEXTURE_PIXELS:
+            raise ConfigFieldError("ceiling", "room_x_m, room_y_m, px_per_m", f"the textures would hold "
+                                   f"{pixels / 1e6:.0f} megapixels; expected at most {MAX_TEXTURE_PIXELS / 1e6:.0f} "
+                                   f"(room {self.config.room_x_m} x {self.config.room_y_m} m at "
+                                   f"{self.config.px_per_m} px/m)")
+
+    def _build_background(self, rng):
         cell = self.make_cell(rng)
         self.cell_rgb = cell
-        extent = 2 * (cfg.cell_m / 2 * math.sqrt(2) + self.footprint_m) + 0.1
-        m = 2 * math.ceil(extent / cfg.cell_m / 2) + 1  # odd: the origin is the centre of the middle cell
+        m = self._background_tiles()
         self._bg = np.ascontiguousarray(np.tile(cell, (m, m, 1)))
-        self._bg_origin_m = -m * cfg.cell_m / 2  # world coordinate of the texture's outer edge
+        self._bg_origin_m = -m * self.config.cell_m / 2  # world coordinate of the texture's outer edge
 
     def _build_landmarks(self, rng):
         cfg = self.config
         ppm = cfg.px_per_m
         margin = self.footprint_m + 0.5
         self._lm_origin = np.array([-margin, -margin])
-        w = round((cfg.room_x_m + 2 * margin) * ppm)
-        h = round((cfg.room_y_m + 2 * margin) * ppm)
+        h, w = self._landmark_texture_shape()
         rgb = np.zeros((h, w, 3), np.float32)
         alpha = np.zeros((h, w), np.float32)
         names = list(LANDMARKS)

@@ -13,9 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base import Intrinsics
-from ..errors import SequenceError
 from ..odometry import OdometryNoise
-from .common import Nuisances, SceneSequence, SyntheticScene
+from .common import Nuisances, SceneSequence, SyntheticScene, check_fields
 
 PALETTE = [(220, 40, 40), (40, 180, 60), (40, 70, 220), (230, 200, 40), (150, 60, 190), (40, 190, 200)]
 
@@ -32,13 +31,18 @@ class ColorsConfig:
     image_size: int = 32
 
 
+# Ranges of the config fields (checked_number's kind, lo, hi).
+FIELD_RULES = {"layout_seed": {"kind": int, "lo": 0}, "n_colors": {"kind": int, "lo": 1, "hi": len(PALETTE)},
+               "repeats": {"kind": int, "lo": 1, "hi": 10_000}, "spacing_m": {"lo": 0, "lo_open": True},
+               "image_size": {"kind": int, "lo": 8, "hi": 2048}}
+
+
 class ColorsScene(SyntheticScene):
     name = "colors"
 
     def __init__(self, config: ColorsConfig | None = None):
         self.config = cfg = config or ColorsConfig()
-        if not 1 <= cfg.n_colors <= len(PALETTE) or cfg.repeats < 1:
-            raise SequenceError(f"colors config: need 1 <= n_colors <= {len(PALETTE)} and repeats >= 1")
+        check_fields("colors", cfg, FIELD_RULES)
         rng = np.random.default_rng([cfg.layout_seed, 202])
         self.colors = [PALETTE[i] for i in rng.permutation(len(PALETTE))[: cfg.n_colors]]
         self.n_views = cfg.n_colors * cfg.repeats

@@ -7,9 +7,28 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
+from .._common import checked_number
 from ..base import Frame, Intrinsics, Sequence
 from ..errors import SequenceError
 from ..odometry import OdometryNoise, odometry_from_poses
+
+
+class ConfigFieldError(SequenceError):
+    """A scene config field has an unusable value: ``field`` names it, ``reason`` says what was expected
+    and what came (the CLI's ``--set`` turns it into a message about the flag)."""
+
+    def __init__(self, scene: str, field: str, reason: str):
+        super().__init__(f"{scene} config: {field}: {reason}")
+        self.scene, self.field, self.reason = scene, field, reason
+
+
+def check_fields(scene: str, config, rules: dict[str, dict]) -> None:
+    """Every field named in ``rules`` passes ``checked_number(value, **rule)`` (kind, lo, hi, lo_open)."""
+    for name, rule in rules.items():
+        try:
+            checked_number(getattr(config, name), **rule)
+        except ValueError as exc:
+            raise ConfigFieldError(scene, name, str(exc)) from None
 
 
 @dataclass

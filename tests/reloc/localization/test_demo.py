@@ -6,6 +6,7 @@ from reloc.evaluation.evaluate import evaluate, protocol_gamma
 from reloc.localization.demo import SHIPPED_CHECKPOINT, DemoConfig, run_demo, shipped_provenance
 from reloc.localization.pipeline import LocalizeConfig
 from reloc.models.checkpoint import load_checkpoint
+from sequences.errors import OutputExistsError
 from sequences.synthetic import make_scene
 
 needs_shipped = pytest.mark.skipif(not SHIPPED_CHECKPOINT.is_file(), reason="no shipped demo checkpoint")
@@ -22,7 +23,11 @@ def test_retrained_demo_end_to_end_and_cache(tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
     m = json.loads((tmp_path / "demo.json").read_text())
     assert m["frames"] == 30 and m["kidnap_frames"] == [15]
-    s2 = run_demo(tmp_path, cfg, device="cpu", retrain=True, progress=False)
+    before = sorted((p.name, p.stat().st_size) for p in tmp_path.iterdir())
+    with pytest.raises(OutputExistsError, match="--out .*demo.rrd: already exists"):  # before any work
+        run_demo(tmp_path, cfg, device="cpu", retrain=True, progress=False)
+    assert sorted((p.name, p.stat().st_size) for p in tmp_path.iterdir()) == before
+    s2 = run_demo(tmp_path, cfg, device="cpu", retrain=True, progress=False, overwrite=True)
     assert not s2["trained_now"] and s2["checkpoint"] == s1["checkpoint"]
 
 

@@ -70,4 +70,5 @@ def test_flags_left_out_keep_the_filter_config_file(tmp_path, command):
     cfg = filter_config(build_parser().parse_args(base))
     assert (cfg.n_particles, cfg.injection) == (500, "none")
     assert filter_config(build_parser().parse_args([*base, "--particles", "100"])).n_particles == 100
-    assert filter_config(build_parser().parse_args(base)).injection_min_top_share == FilterConfig().injection_min_top_share
+    default_gate = FilterConfig().injection_min_top_share
+    assert filter_config(build_parser().parse_args(base)).injection_min_top_share == default_gate

@@ -59,5 +59,5 @@ def test_kidnap_refuses_importance_resampling_for_the_oracle(tmp_path, capsys):
                "--importance-factor", "4", "--no-progress"])
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--importance-factor needs a checkpoint with an importance critic" in err[0]
+    assert len(err) == 1 and "--importance-factor 4: needs a checkpoint with an importance critic" in err[0]
     assert not (tmp_path / "k.json").exists()

@@ -173,7 +173,7 @@ class EmptySequence:
 def test_empty_datasets_are_rejected():
     with pytest.raises(InputError, match="fewer than one batch"):
         SequenceStream([EmptySequence()], TINY, 4, seed=0)
-    with pytest.raises(InputError, match="no frames"):
+    with pytest.raises(InputError, match="option n: expected an integer in 1..1000000, got 0"):
         open_eval_data(COLORS + "&n=0")
     with pytest.raises(InputError, match="no frames"):
         evaluate(tiny_model(), [], n=5)
