@@ -25,6 +25,7 @@ import contextlib
 import os
 import re
 import resource
+import signal
 import socket
 import sys
 import time
@@ -607,6 +608,18 @@ class Recorder:
             self.abort()
 
 
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT, SIGTERM and SIGHUP for the duration of the block; one that came meanwhile is delivered (and
+    its handler runs) right after it."""
+    held = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def _remove_if_left(path: Path) -> None:
     """Finaliser: a Recorder dropped without close()/abort() leaves no temporary file behind."""
     path.unlink(missing_ok=True)
@@ -661,7 +674,8 @@ def make_recorder(
     if connect:
         _check_viewer_listening(str(connect))
     config = config or RecordingConfig()
-    rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
+    with _signals_held():  # a stream interrupted half-built fails in its __del__ at exit, on stderr
+        rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
     if not rec.is_enabled():
         raise RecordingError("Rerun logging is disabled by the RERUN environment variable (RERUN=off); "
                              "unset it to write a recording")
