@@ -2,7 +2,7 @@
 
 Layout of one scene (``blue_chairs``, ``meeting_table``, ``staircase``, ...)::
 
-    <dataset>/camera.yaml                       ROS camera-info YAML (may also sit in the scene folder)
+    <dataset>/camera.yaml                       camera calibration, optional (may also sit in the scene folder)
     <dataset>/<scene>/{train,test}/seqXX/rgb_matched/frame-color-XXXX.png
     <dataset>/<scene>/{train,test}/seqXX/poses_seqXX.txt
 
@@ -13,7 +13,12 @@ it from inside the sequence folder (``<seq_dir>/poses_<seq>.txt``); a copy besid
 
 The path may be the scene folder, one split folder or one sequence folder. No timestamps: frame ``i``
 is stamped ``i / rate_hz`` (nominal 30 Hz). Odometry: increments of ground truth plus noise, never
-across sequences. Lens distortion in camera.yaml is reported by ``info()`` but not undone.
+across sequences.
+
+``camera.yaml`` is a ROS camera-info YAML or an OpenCV FileStorage YAML (``%YAML:1.0``, ``!!opencv-matrix``
+nodes); lens distortion in it is reported by ``info()`` but not undone. Without it (and without
+``intrinsics=``) the sequence still opens: poses, timestamps and odometry read as usual, ``info()`` says
+the calibration is missing, and what needs it (``intrinsics``, loading a frame) raises MissingDataError.
 """
 
 from __future__ import annotations
@@ -52,13 +57,29 @@ def is_ambiguous(path: Path) -> bool:
         path.name in SPLITS and _is_split_dir(path))
 
 
+class _CameraYamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that also reads OpenCV's ``!!opencv-matrix`` nodes, as their plain mapping."""
+
+
+def _opencv_matrix(loader: yaml.SafeLoader, node: yaml.Node) -> dict:
+    if not isinstance(node, yaml.MappingNode):
+        raise yaml.constructor.ConstructorError(None, None, "expected !!opencv-matrix to hold rows, cols, dt, data",
+                                                node.start_mark)
+    return loader.construct_mapping(node, deep=True)
+
+
+# "!!opencv-matrix" is the secondary handle "!!" expanded to YAML's own tag prefix.
+_CameraYamlLoader.add_constructor("tag:yaml.org,2002:opencv-matrix", _opencv_matrix)
+
+
 def read_camera_yaml(path: Path) -> tuple[Intrinsics, dict]:
-    """Intrinsics from a ROS camera-info YAML, plus its distortion fields (reported, not applied)."""
+    """Intrinsics from a ROS camera-info or OpenCV FileStorage YAML, plus its distortion fields (reported,
+    not applied)."""
     text = read_text(path)
     if text.startswith("%YAML"):  # OpenCV FileStorage writes a "%YAML:1.0" directive PyYAML rejects
         text = text.split("\n", 1)[1] if "\n" in text else ""
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_CameraYamlLoader)  # a SafeLoader: no arbitrary objects
     except yaml.YAMLError as exc:
         raise FormatError(path, f"not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(doc, dict):
@@ -71,6 +92,9 @@ def read_camera_yaml(path: Path) -> tuple[Intrinsics, dict]:
 
     matrix = need("camera_matrix")
     data = matrix.get("data") if isinstance(matrix, dict) else None
+    if isinstance(matrix, dict) and (matrix.get("rows", 3), matrix.get("cols", 3)) != (3, 3):
+        raise FormatError(path, f"expected a 3x3 matrix, got rows {matrix.get('rows', 3)}, cols "
+                          f"{matrix.get('cols', 3)}", field="camera_matrix")
     if not isinstance(data, list) or len(data) != 9:
         raise FormatError(path, "expected 9 numbers (3x3, row-major)", field="camera_matrix.data")
     try:
@@ -81,8 +105,9 @@ def read_camera_yaml(path: Path) -> tuple[Intrinsics, dict]:
     if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or width < 1 or height < 1:
         raise FormatError(path, f"unusable calibration fx={K[0, 0]}, fy={K[1, 1]}, size {width}x{height}",
                           field="camera_matrix")
+    coefficients = doc.get("distortion_coefficients")
     distortion = {"model": doc.get("distortion_model"),
-                  "coefficients": (doc.get("distortion_coefficients") or {}).get("data")}
+                  "coefficients": coefficients.get("data") if isinstance(coefficients, dict) else coefficients}
     return Intrinsics(*(float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2])), width, height), distortion
 
 
@@ -144,7 +169,7 @@ class AmbiguousRelocSequence(PosedImageSequence):
     """One Ambiguous Relocalization scene, split or sequence.
 
     ``split``: for a scene folder, "train", "test", or None for both (train first).
-    ``intrinsics``: override camera.yaml (which is otherwise required).
+    ``intrinsics``: override camera.yaml (frames cannot be loaded without one or the other).
     """
 
     format = "ambiguous"
@@ -172,14 +197,24 @@ class AmbiguousRelocSequence(PosedImageSequence):
         if not seq_dirs:
             raise MissingDataError(f"{path}: no {{train,test}}/seqXX/{IMAGE_DIR}/ folders")
         frames = [f for d in seq_dirs for f in _sequence_frames(d)]
-        info = {"root": str(scene_dir), "split": split or "all"}
+        info = {"root": str(scene_dir), "split": split or "all", "intrinsics_source": "given by the caller"}
+        # Where a missing calibration is expected: the dataset root (the scene's parent).
+        self._camera_yaml = scene_dir.parent / "camera.yaml"
         if intrinsics is None:
-            # camera.yaml lives at the dataset root (the scene's parent); nearer copies win.
+            # Searched from the first sequence folder up to the dataset root; nearer copies win.
             cam_path = _find_camera_yaml(seq_dirs[0], levels=len(seq_dirs[0].relative_to(scene_dir).parts) + 1)
-            if cam_path is None:
-                raise MissingDataError(f"{scene_dir.parent / 'camera.yaml'}: camera calibration is missing "
-                                       "(pass intrinsics= to override)")
-            intrinsics, distortion = read_camera_yaml(cam_path)
-            info.update(intrinsics_source=str(cam_path), distortion=distortion)
+            if cam_path is not None:
+                intrinsics, distortion = read_camera_yaml(cam_path)
+                info.update(intrinsics_source=str(cam_path), distortion=distortion)
+            else:
+                info["intrinsics_source"] = (f"none: no camera.yaml from {seq_dirs[0]} up to "
+                                             f"{self._camera_yaml.parent}; pass intrinsics= to load frames")
         super().__init__(frames, name=name, format=self.format, intrinsics=intrinsics, rate_hz=rate_hz,
                          odometry_noise=odometry_noise, odometry_seed=odometry_seed, info=info)
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        if self._intrinsics is None:
+            raise MissingDataError(f"{self._camera_yaml}: camera calibration is missing "
+                                   "(pass intrinsics= to override)")
+        return self._intrinsics

@@ -10,6 +10,7 @@
                                                            -> 7-Scenes (``SevenScenesSequence``)
 - ``<scene>/{train,test}/seqXX/rgb_matched/``, a split folder, or one ``seqXX`` folder
                                                            -> Ambiguous Relocalization (``AmbiguousRelocSequence``)
+- a folder with ``poses.txt`` and ``images/`` (or that ``poses.txt``) -> VaPoR ceiling data (``VaporSequence``)
 
 ``options`` go to the reader (an option it does not take is an error listing the ones it does); their values
 are checked first (a number where one is expected, positive rates, text topics), so a bad value is one
@@ -37,6 +38,7 @@ from .geometry import trajectory_length_m
 from .mcap_bag import McapSequence, is_mcap
 from .odometry import OdometryNoise
 from .sevenscenes import SevenScenesSequence, is_sevenscenes
+from .vapor import VaporSequence, is_vapor
 
 # (format, detector, reader, what the detector looks for), in detection order.
 READERS = [
@@ -48,11 +50,13 @@ READERS = [
     ("7scenes", is_sevenscenes, SevenScenesSequence, "seq-XX/frame-XXXXXX.pose.txt (7-Scenes)"),
     ("ambiguous", is_ambiguous, AmbiguousRelocSequence,
      "{train,test}/seqXX/rgb_matched/ (Ambiguous Relocalization)"),
+    # Last: poses.txt beside images/ is the most generic layout, so any format above wins a folder that has both.
+    ("vapor", is_vapor, VaporSequence, "poses.txt beside images/ (VaPoR ceiling data)"),
 ]
 
 
 def detect_format(path: str | Path) -> str:
-    """The format name of ``path`` ("mcap", "folder", "cambridge", "7scenes", "ambiguous")."""
+    """The format name of ``path`` ("mcap", "folder", "cambridge", "7scenes", "ambiguous", "vapor")."""
     path = Path(path)
     if not path.exists():
         raise MissingDataError(f"{path}: no such file or folder")
@@ -147,6 +151,14 @@ def open_sequence(path: str | Path, **options) -> Sequence:
     return reader(path, **checked)
 
 
+def _intrinsics_or_none(seq: Sequence) -> dict | None:
+    """The calibration as a dict, or None for a sequence that has none (VaPoR, Ambiguous without camera.yaml)."""
+    try:
+        return seq.intrinsics.to_dict()
+    except MissingDataError:
+        return None
+
+
 def summarize(seq: Sequence) -> dict:
     """Facts about a sequence for ``reloc info``: format, size, timing, calibration, trajectory, extras."""
     poses = seq.poses_N44
@@ -158,7 +170,7 @@ def summarize(seq: Sequence) -> dict:
         "frames": len(seq),
         "duration_s": float(stamps[-1] - stamps[0]) if len(stamps) else 0.0,
         "rate_hz": float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else None,
-        "intrinsics": seq.intrinsics.to_dict(),
+        "intrinsics": _intrinsics_or_none(seq),
         "trajectory_length_m": trajectory_length_m(poses),
         "extent_m": np.round(np.ptp(poses[:, :3, 3], axis=0), 3).tolist() if len(poses) else None,
         **{k: v for k, v in seq.info().items() if k not in ("name", "format")},

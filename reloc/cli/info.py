@@ -23,8 +23,8 @@ def add_parser(subparsers):
     p = subparsers.add_parser(
         "info", help="summarise a sequence in any supported format",
         description="Summarise a sequence: format, frames, duration, topics (MCAP), intrinsics, trajectory "
-                    "length. Reads 7-Scenes, Cambridge Landmarks, Ambiguous Relocalization, our folder "
-                    "format and ROS 2 MCAP bags (see docs/formats.md).")
+                    "length. Reads 7-Scenes, Cambridge Landmarks, Ambiguous Relocalization, VaPoR's ceiling "
+                    "data, our folder format and ROS 2 MCAP bags (see docs/formats.md).")
     p.add_argument("path", help="a dataset folder, a sequence folder or a .mcap file")
     p.add_argument("--split", choices=["train", "test"], help="datasets: read only this split")
     p.add_argument("-o", "--option", type=_key_value, action="append", default=[], metavar="KEY=VALUE",
@@ -40,6 +40,8 @@ def _format(summary: dict) -> str:
         if key == "topics" and isinstance(value, dict):
             lines.append("topics:")
             lines += [f"  {t}  {v['type']}  ({v['messages']} messages)" for t, v in value.items()]
+        elif key == "intrinsics" and value is None:
+            lines.append("intrinsics: none (no calibration in the data; give one with -o intrinsics=...)")
         elif key == "intrinsics":
             lines.append("intrinsics: fx={fx:.2f} fy={fy:.2f} cx={cx:.2f} cy={cy:.2f} {width}x{height}"
                          .format(**value))
