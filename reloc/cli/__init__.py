@@ -73,6 +73,10 @@ def _main(argv: list[str] | None) -> int:
         return signals.exit_code(exc)
     set_command(["reloc", *(sys.argv[1:] if argv is None else argv)])
     try:
+        if getattr(args, "engine", None) is not None:  # a process-wide setting, as torch's thread count
+            from reloc.inference.engines import set_default_engine
+
+            set_default_engine(args.engine)
         return int(args._run(args) or 0)
     except KNOWN_ERRORS as exc:
         if signals.received() is not None:  # an error that a signal caused (see signals.received)

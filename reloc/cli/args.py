@@ -142,6 +142,9 @@ def add_sampling_args(p) -> None:
     p.add_argument("--importance-factor", type=int, default=None, help="draw this many times the "
                    "samples and keep the requested number by resampling with the checkpoint's importance critic "
                    "(1: off; default: the checkpoint's own sampling setting)")
+    p.add_argument("--engine", choices=["auto", "torch", "onnxruntime"], default="auto",
+                   help="where the backbone runs on a CPU in fp32 (auto: ONNX Runtime when installed, the optional "
+                   "'onnx' extra, else torch)")
 
 
 def filter_config(args, **fields):

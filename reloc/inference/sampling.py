@@ -28,6 +28,7 @@ from reloc.config import (
 from reloc.data import images_to_batch, to_float
 from reloc.device import bf16_is_fast
 from reloc.errors import CheckpointError, InputError
+from reloc.inference.engines import OnnxFeatures, resolve_engine
 from reloc.models.base import PosePosterior
 from reloc.models.resnet import fold_batchnorm
 
@@ -172,15 +173,32 @@ def require_finite_poses(model: PosePosterior, R_BN33: torch.Tensor, t_BN3: torc
                               f"{len(bad_B)} image(s); its weights overflow on this input (a diverged training?)")
 
 
+def _onnx_features(model: PosePosterior) -> OnnxFeatures:
+    """An ONNX Runtime session of the fp32 inference copy, rebuilt (like it) when the weights change."""
+    features = _inference_features(model, torch.float32)
+    copies = _inference_copies[model]
+    key = _weights_key(copies["slots"])
+    cached = copies.get("onnxruntime")
+    if cached is None or cached[0] != key:
+        cached = copies["onnxruntime"] = (key, OnnxFeatures(features, model.config.image_size))
+    return cached[1]
+
+
 @torch.inference_mode()
-def image_features(model: PosePosterior, x: torch.Tensor, *, precision: str = "fp32") -> torch.Tensor:
-    """Prepared batch (B, 3, S, S) -> float32 image features (B, F), through the fast inference copy."""
+def image_features(model: PosePosterior, x: torch.Tensor, *, precision: str = "fp32",
+                   engine: str | None = None) -> torch.Tensor:
+    """Prepared batch (B, 3, S, S) -> float32 image features (B, F), through the fast inference copy.
+
+    ``engine``: ``torch``, ``onnxruntime`` or ``auto`` (None: the process default, see ``engines``); ONNX Runtime
+    runs only the fp32 CPU path."""
     if model.training:  # eval() walks every module (0.25 ms): only when needed; the heads have no train-mode layers
         model.eval()
-    x = x.contiguous(memory_format=torch.channels_last)
     if resolve_precision(precision, model) == "bf16":
+        x = x.contiguous(memory_format=torch.channels_last)
         return _inference_features(model, torch.bfloat16)(x.to(torch.bfloat16)).float()
-    return _inference_features(model, torch.float32)(x)
+    if resolve_engine(engine, x.device, torch.float32) == "onnxruntime":
+        return _onnx_features(model)(x)
+    return _inference_features(model, torch.float32)(x.contiguous(memory_format=torch.channels_last))
 
 
 def sample(model: PosePosterior, images, n: int = 1000, *, precision: str = "fp32",

@@ -1,0 +1,102 @@
+"""Where the backbone runs: torch, or ONNX Runtime when it is installed (the optional ``onnx`` extra).
+
+On a CPU the small backbone of the ``cpu`` recipe is dominated by per-call overhead, not arithmetic: on a 2-core
+AMD EPYC (Zen 3) one 128² image took 4.2 ms in torch (channels_last, BatchNorm folded) and 0.94 ms in ONNX
+Runtime, the paper's ResNet-18 at 224² 48 and 33 ms (``benchmarks/bench_engines.py``, archive: engines-bench).
+So ``auto`` picks ONNX Runtime for fp32 inference on a CPU when it is importable, torch otherwise (CUDA, bf16,
+training). The exported graph is the inference copy torch would run (BatchNorm folded), with the CoordConv
+channels as a constant (torch.linspace exports as a float64 Range, which makes the first Conv float64, and ONNX
+Runtime implements no float64 Conv); its features equal torch's within 1e-5 relative (tested).
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+
+import torch
+
+from reloc.errors import InputError
+
+ENGINES = ("auto", "torch", "onnxruntime")
+_default = ["auto"]
+
+
+def set_default_engine(name: str) -> None:
+    """The engine every sampling call of this process uses (the CLI's ``--engine``)."""
+    if name not in ENGINES:
+        raise InputError(f"--engine {name}: expected one of {', '.join(ENGINES)}")
+    if name == "onnxruntime" and not onnxruntime_available():
+        raise InputError("--engine onnxruntime: ONNX Runtime is not installed (pip install 'cvae-reloc[onnx]')")
+    _default[0] = name
+
+
+def default_engine() -> str:
+    return _default[0]
+
+
+def onnxruntime_available() -> bool:
+    try:
+        import onnx  # noqa: F401  (the exporter needs it)
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resolve_engine(engine: str | None, device: torch.device, dtype: torch.dtype) -> str:
+    """``auto`` -> ``onnxruntime`` for fp32 on a CPU when installed, else ``torch``."""
+    engine = engine or default_engine()
+    if engine == "auto":
+        ok = device.type == "cpu" and dtype == torch.float32 and onnxruntime_available()
+        return "onnxruntime" if ok else "torch"
+    if engine == "onnxruntime" and (device.type != "cpu" or dtype != torch.float32):
+        return "torch"  # the CPU fp32 path only; CUDA and bf16 stay in torch
+    return engine
+
+
+class ExportableFeatures(torch.nn.Module):
+    """The feature extractor with its CoordConv channels as a constant buffer (see the module doc)."""
+
+    def __init__(self, features: torch.nn.Module, size: int):
+        super().__init__()
+        self.features = features
+        lin = torch.linspace(-1.0, 1.0, size)
+        coords = torch.stack([lin.view(1, size).expand(size, size), lin.view(size, 1).expand(size, size)])
+        self.register_buffer("coords", coords[None].clone())
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        f = self.features
+        x = (images - f.mean) / f.std
+        if f.coord_channels:
+            x = torch.cat([x, self.coords.expand(x.shape[0], -1, -1, -1)], dim=1)
+        return f.head(f.resnet(x))
+
+
+class OnnxFeatures:
+    """An ONNX Runtime session of a (folded, eval-mode) feature extractor; call it like the module."""
+
+    def __init__(self, features: torch.nn.Module, image_size: int, threads: int | None = None):
+        import onnxruntime as ort
+
+        buf = io.BytesIO()
+        example = torch.zeros(1, 3, image_size, image_size)
+        # dynamo=False: the TorchScript exporter, which needs no onnxscript; the batch axis stays free. Its
+        # deprecation and tracer warnings are about the exporter, not the user's run.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(ExportableFeatures(features, image_size).eval(), (example,), buf, input_names=["images"],
+                              output_names=["features"], opset_version=17, dynamo=False,
+                              dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads or torch.get_num_threads()
+        options.inter_op_num_threads = 1
+        options.log_severity_level = 3  # errors only: its warnings are not the user's business
+        # No spin-waiting after a run: the decoder runs in torch's threads right after, and ONNX Runtime's
+        # spinning threads took their cores (1000 samples end to end: 8.2 ms against 6.2 ms in torch alone).
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self.session = ort.InferenceSession(buf.getvalue(), options, providers=["CPUExecutionProvider"])
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.session.run(None, {"images": x.detach().float().contiguous().numpy()})[0]
+        return torch.from_numpy(out)
