@@ -11,6 +11,7 @@ Runtime implements no float64 Conv); its features equal torch's within 1e-5 rela
 
 from __future__ import annotations
 
+import functools
 import io
 import warnings
 
@@ -35,6 +36,7 @@ def default_engine() -> str:
     return _default[0]
 
 
+@functools.cache
 def onnxruntime_available() -> bool:
     try:
         import onnx  # noqa: F401  (the exporter needs it)
