@@ -7,7 +7,14 @@ from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    from reloc.cli.args import add_overwrite_arg, add_sampling_args, particle_count, positive_int, seed
+    from reloc.cli.args import (
+        add_overwrite_arg,
+        add_sampling_args,
+        nonnegative_float,
+        particle_count,
+        positive_int,
+        seed,
+    )
     from reloc.visualization.recording import add_rerun_args
 
     p = sub.add_parser("localize", help="particle-filter localization over a sequence")
@@ -28,6 +35,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="re-injection rule (default: --filter-config's, else augmented)")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--frames", type=positive_int, default=None, help="only the first N frames")
+    p.add_argument("--kidnap-jump-m", type=nonnegative_float, default=0.5, metavar="M",
+                   help="count a frame as a kidnapping where the ground truth moved this much more than the odometry "
+                   "(real recordings carry no kidnap flag; 0: off)")
+    p.add_argument("--kidnap-jump-deg", type=nonnegative_float, default=30.0, metavar="DEG",
+                   help="the same for rotation (either triggers)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     add_sampling_args(p)
     add_overwrite_arg(p)
@@ -62,7 +74,8 @@ def _run(args, fcfg, outputs) -> dict:
 
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, seed=args.seed,
-                         importance_factor=args.importance_factor, filter=fcfg)
+                         importance_factor=args.importance_factor, filter=fcfg, kidnap_jump_m=args.kidnap_jump_m,
+                         kidnap_jump_deg=args.kidnap_jump_deg)
     samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
                                     precision=args.precision, importance_factor=cfg.importance_factor)
     cfg.importance_factor = getattr(samples, "importance_factor", 1)  # the setting used, in the outputs

@@ -4,13 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from sequences.geometry import rotation_angle
+from sequences.geometry import invert_T, rotation_angle
 
 
 def pose_errors(T_est_N44: np.ndarray, T_gt_N44: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Translation error (m) and geodesic rotation error (deg) per frame."""
     t_err = np.linalg.norm(T_est_N44[:, :3, 3] - T_gt_N44[:, :3, 3], axis=1)
     return t_err, np.degrees(rotation_angle(T_est_N44[:, :3, :3], T_gt_N44[:, :3, :3]))
+
+
+def unseen_jump(T_world_prev: np.ndarray, T_world_cur: np.ndarray, T_prev_cur_odo: np.ndarray | None
+                ) -> tuple[float, float] | None:
+    """How far the ground truth moved beyond what the odometry reported between two frames: the translation
+    (m) and rotation (deg) of ``odo^-1 @ (T_world_prev^-1 @ T_world_cur)``. None where either is unknown."""
+    if T_prev_cur_odo is None or not (np.all(np.isfinite(T_world_prev)) and np.all(np.isfinite(T_world_cur))):
+        return None
+    D = invert_T(np.asarray(T_prev_cur_odo, float)) @ invert_T(T_world_prev) @ T_world_cur
+    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D[:3, :3])))
 
 
 def first_stable(ok_N: np.ndarray, start: int, hold: int) -> int | None:

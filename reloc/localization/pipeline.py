@@ -19,7 +19,7 @@ from tqdm import tqdm
 from filter import FilterConfig, ParticleFilter, uniform_poses
 from filter.se3 import chordal_mean
 from reloc.errors import InputError
-from reloc.evaluation.trajectory import pose_errors, sequence_metrics
+from reloc.evaluation.trajectory import pose_errors, sequence_metrics, unseen_jump
 from reloc.outputs import provenance, write_json
 from reloc.visualization.recording import FrameLog, NullRecorder
 from sequences.atomic import OutputSet
@@ -39,6 +39,12 @@ class LocalizeConfig:
     seed: int = 0  # seeds the filter, the uniform proposal and the posterior's latents
     uniform_rotation: str = "yaw"  # uniform proposal: yaw about world z ("yaw") or any rotation ("full")
     hold_frames: int = 20  # convergence / recovery: error under the thresholds for this many frames
+    # Kidnappings found in the data: where the ground truth moved, between two frames, this much more than the
+    # odometry says (a jump the odometry did not see), the frame counts as a kidnapping for the recovery
+    # metrics, as a flagged one does (real recordings carry no flag). Either threshold triggers; 0 turns it off.
+    # Far above what a wheel or visual odometry drifts in one frame (cm, a degree or two).
+    kidnap_jump_m: float = 0.5
+    kidnap_jump_deg: float = 30.0
     t_thresh_m: float = 0.3
     r_thresh_deg: float = 20.0
     filter: FilterConfig = field(default_factory=FilterConfig)
@@ -46,6 +52,10 @@ class LocalizeConfig:
     def __post_init__(self):
         if self.proposal not in PROPOSALS:
             raise InputError(f"proposal must be one of {PROPOSALS}, got {self.proposal!r}")
+        for name in ("kidnap_jump_m", "kidnap_jump_deg"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
+                raise InputError(f"--{name.replace('_', '-')}: expected a number >= 0 (0: off), got {value!r}")
         if isinstance(self.filter, dict):
             self.filter = FilterConfig(**self.filter)
 
@@ -183,6 +193,7 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     events: list[tuple[int, str]] = []
     snapshots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     kidnaps: list[int] = []
+    found: list[int] = []  # the kidnappings found from ground truth and odometry (not flagged by the data)
     was_converged = False
     snap_every = snapshot_every or max(1, n // 6)
     elapsed = 0.0
@@ -192,9 +203,16 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         t0 = time.perf_counter()
         R_s, t_s = samples(i, frame)
         frame_events: list[str] = []
+        jump = unseen_jump(T_gt[i - 1], T_gt[i], frame.T_prev_cur) if i > 0 and pf.initialized else None
         if frame.kidnapped:
             kidnaps.append(i)
             frame_events.append("kidnapped (ground truth: the robot was carried away)")
+        elif jump is not None and ((cfg.kidnap_jump_m > 0 and jump[0] > cfg.kidnap_jump_m)
+                                   or (cfg.kidnap_jump_deg > 0 and jump[1] > cfg.kidnap_jump_deg)):
+            kidnaps.append(i)
+            found.append(i)
+            frame_events.append(f"kidnapped (found: the ground truth moved {jump[0]:.2f} m / {jump[1]:.0f} deg "
+                                "more than the odometry)")
         if not pf.initialized:
             pf.initialize(*((R_s, t_s) if cfg.proposal == "cvae" else uniform(fcfg.n_particles)))
             frame_events.append(f"seeded {fcfg.n_particles} particles from the {cfg.proposal} proposal")
@@ -243,6 +261,7 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     if metrics["converged_frame"] is not None:
         after[metrics["converged_frame"]:] = True
     metrics.update({
+        "kidnap_frames_found": found,  # of kidnap_frames, those found by LocalizeConfig.kidnap_jump_*
         "sequence": seq.name,
         "proposal": cfg.proposal,
         "injection": fcfg.injection,
