@@ -314,6 +314,15 @@ def _wait_for(cond, proc: subprocess.Popen, timeout: float = 90.0) -> None:
         time.sleep(0.02)
 
 
+def _stop(proc: subprocess.Popen, sig: int, *names: str) -> None:
+    """Send ``sig``; the command must end as a shell reports it (128 + the signal) with one line naming it."""
+    proc.send_signal(sig)
+    _, stderr = proc.communicate(timeout=60)
+    err = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 128 + sig, err
+    check_one_line(err, "interrupted", signal.Signals(sig).name, *names)
+
+
 def _temps(d: Path) -> list[Path]:
     return [p for p in d.rglob(".*") if ".tmp-" in p.name]
 
@@ -332,11 +341,7 @@ def test_localize_interrupted_leaves_nothing(work, sig, point):
         _wait_for(lambda: any(p.suffix == ".rrd" for p in _temps(out)), proc)
     else:
         _wait_for(lambda: any(p.stat().st_size > 200_000 for p in _temps(out) if p.is_file()), proc)
-    proc.send_signal(sig)
-    _, stderr = proc.communicate(timeout=60)
-    err = [ln for ln in stderr.splitlines() if ln.strip()]
-    assert proc.returncode == 128 + sig, err
-    check_one_line(err, "interrupted", signal.Signals(sig).name)
+    _stop(proc, sig)
     assert snapshot(work) == before
 
 
@@ -355,20 +360,12 @@ def test_train_interrupted_keeps_only_complete_checkpoints(work, sig):
     # early: the recipe line is printed after the arguments are checked, before the data and the model are made
     proc = _start(argv, work)
     _wait_for(lambda: proc.stdout.readline().startswith("recipe:"), proc)
-    proc.send_signal(sig)
-    _, stderr = proc.communicate(timeout=60)
-    err = [ln for ln in stderr.splitlines() if ln.strip()]
-    assert proc.returncode == 128 + sig, err
-    check_one_line(err, "interrupted", signal.Signals(sig).name)
+    _stop(proc, sig)
     assert snapshot(work) == before
     # mid-run: once the first checkpoint is written
     proc = _start(argv, work)
     _wait_for(lambda: (out / "t.pt.yaml").exists(), proc)
-    proc.send_signal(sig)
-    _, stderr = proc.communicate(timeout=60)
-    err = [ln for ln in stderr.splitlines() if ln.strip()]
-    assert proc.returncode == 128 + sig, err
-    check_one_line(err, "interrupted", signal.Signals(sig).name, "t.pt")
+    _stop(proc, sig, "t.pt")
     assert _temps(work) == []
     assert sorted(p.name for p in out.iterdir()) == ["t.pt", "t.pt.yaml"]
     ck = torch.load(out / "t.pt", weights_only=False)
