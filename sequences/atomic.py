@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import math
 import os
+import resource
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
@@ -54,18 +56,26 @@ def describe_os_error(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
+def room_left(path: str | Path) -> tuple[float, float]:
+    """Bytes that the file ``path`` can still grow by: (free space of its folder, what the file-size limit of
+    ``ulimit -f`` leaves it; inf without a limit). OSError where the folder cannot be measured."""
+    path = Path(path)
+    st = os.statvfs(path.parent)
+    limit, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    size = path.stat().st_size if path.exists() else 0
+    return float(st.f_bavail * st.f_frsize), math.inf if limit == resource.RLIM_INFINITY else float(limit - size)
+
+
 def likely_write_failure(path: str | Path) -> str:
     """Why a write into ``path``'s folder failed, for writers that report no errno (torch's zip writer): the
     disk, the file-size limit, or unknown."""
-    import resource
-
     try:
-        st = os.statvfs(Path(path).parent)
-        if st.f_bavail * st.f_frsize < 1 << 20:
-            return "no space left on the device"
+        free, under_limit = room_left(path)
     except OSError:
-        pass
-    if resource.getrlimit(resource.RLIMIT_FSIZE)[0] != resource.RLIM_INFINITY:
+        return "the write failed"
+    if free < 1 << 20:
+        return "no space left on the device"
+    if under_limit != math.inf:
         return "file too large (the file-size limit, ulimit -f, or the filesystem's)"
     return "the write failed"
 

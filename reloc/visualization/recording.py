@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import re
-import resource
 import signal
 import socket
 import sys
@@ -42,7 +40,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from reloc.errors import RecordingWedgedError, RelocError
-from sequences.atomic import atomic_output
+from sequences.atomic import atomic_output, room_left
 from sequences.base import Intrinsics
 from sequences.errors import OutputError
 
@@ -528,15 +526,11 @@ class Recorder:
             return
         try:
             size = self._tmp_path.stat().st_size
-            st = os.statvfs(self._tmp_path.parent)
+            free = min(room_left(self._tmp_path))
         except OSError:
             return  # nothing to measure; a real failure shows at close()
         self._max_growth = max(self._max_growth, size - self._last_size)
         self._last_size = size
-        free = st.f_bavail * st.f_frsize
-        limit, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
-        if limit != resource.RLIM_INFINITY:
-            free = min(free, limit - size)
         need = max(self.config.min_free_mb * 1e6, 8 * self._max_growth)
         if free < need:
             self.abort()
