@@ -6,10 +6,12 @@ Prints the CPU (``lscpu`` model name, ISA flags), the measured fp32 GEMM peak (t
 one size is not the machine's peak), and for each backbone (the paper's ResNet-18 at 224², the ``cpu`` recipe's
 at its size) the time of one image (batch 1) in every engine installed: torch eager (channels_last, BatchNorm
 folded, as ``reloc.inference`` runs it), torch traced and frozen (``torch.jit.freeze`` +
-``optimize_for_inference``), ONNX Runtime and OpenVINO (the same weights, exported here through ONNX), each
+``optimize_for_inference``), ONNX Runtime as ``--engine onnxruntime`` runs it, and OpenVINO (the same weights,
+through the project's ONNX export), each
 checked equal to torch eager within 1e-4 relative. Columns: median time, FLOPs / time / GEMM peak
-("efficiency"), and the ratio to the best engine in this run. Then the other hot paths, torch only: 1000 samples
-end to end (plain and with the ``cpu`` recipe's importance resampling ×8), one filter update (N = 2000, M = 1000)
+("efficiency"), and the ratio to the best engine in this run. Then the other hot paths in torch: 1000 samples
+end to end (plain and with the ``cpu`` recipe's importance resampling ×8; also with the ONNX Runtime backbone), one
+filter update (N = 2000, M = 1000)
 and a training step of the ``cpu`` recipe in images/s. Random weights: speed does not depend on them.
 
 ONNX Runtime and OpenVINO are not dependencies of the project: ``pip install onnx onnxruntime openvino`` to
@@ -20,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import io
 import os
 import statistics
 import subprocess
@@ -35,7 +36,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from reloc.config import ModelConfig, load_recipe  # noqa: E402
-from reloc.inference.engines import ExportableFeatures, onnxruntime_available  # noqa: E402
+from reloc.inference.engines import OnnxFeatures, export_onnx, onnxruntime_available  # noqa: E402
 from reloc.models import build_model  # noqa: E402
 from reloc.models.base import PoseNormalization  # noqa: E402
 from reloc.models.resnet import FeatureExtractor, fold_batchnorm  # noqa: E402
@@ -107,11 +108,8 @@ def backbone(cfg: ModelConfig) -> torch.nn.Module:
 
 def engines(features: torch.nn.Module, x: torch.Tensor, threads: int) -> dict:
     """name -> callable(x) returning numpy features, or the reason the engine is unavailable."""
-    buf = io.BytesIO()
-    try:  # dynamo=False: the TorchScript exporter, which needs no onnxscript
-        torch.onnx.export(ExportableFeatures(copy.deepcopy(features), x.shape[-1]), (x.contiguous(),), buf,
-                          input_names=["images"], output_names=["features"], opset_version=17, dynamo=False)
-        onnx_bytes = buf.getvalue()
+    try:  # the project's own export (reloc.inference.engines), from a copy: tracing leaves the module as it was
+        onnx_bytes = export_onnx(copy.deepcopy(features), x.shape[-1])
     except Exception as exc:  # the exporter's failures come in many types
         onnx_bytes = f"ONNX export failed: {exc}"
     out: dict = {}
@@ -129,15 +127,10 @@ def engines(features: torch.nn.Module, x: torch.Tensor, threads: int) -> dict:
     if isinstance(onnx_bytes, str):
         return {**out, "onnxruntime": onnx_bytes, "openvino": onnx_bytes}
     xn = x.contiguous().numpy()
-    try:
-        import onnxruntime as ort
-
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
-        so.inter_op_num_threads = 1
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        sess = ort.InferenceSession(onnx_bytes, so, providers=["CPUExecutionProvider"])
-        out["onnxruntime"] = lambda: sess.run(None, {"images": xn})[0]
+    try:  # what --engine onnxruntime runs
+        runtime = OnnxFeatures(copy.deepcopy(features), x.shape[-1], threads)
+        xc = x.contiguous()
+        out["onnxruntime"] = lambda: runtime(xc).numpy()
     except ImportError:
         out["onnxruntime"] = "not installed (pip install onnxruntime)"
     except Exception as exc:  # the runtime's own error types

@@ -1,8 +1,8 @@
 """Where the backbone runs: torch, or ONNX Runtime when it is installed (the optional ``onnx`` extra).
 
 On a CPU the small backbone of the ``cpu`` recipe is dominated by per-call overhead, not arithmetic: on a 2-core
-AMD EPYC (Zen 3) one 128² image took 4.2 ms in torch (channels_last, BatchNorm folded) and 0.94 ms in ONNX
-Runtime, the paper's ResNet-18 at 224² 48 and 33 ms (``benchmarks/bench_engines.py``, archive: engines-bench).
+AMD EPYC (Zen 3) one 128² image took 3.7 ms in torch (channels_last, BatchNorm folded) and 1.26 ms in this
+engine, the paper's ResNet-18 at 224² 51 and 31 ms (``benchmarks/bench_engines.py``, archive: engines-bench).
 So ``auto`` picks ONNX Runtime for fp32 inference on a CPU when it is importable, torch otherwise (CUDA, bf16,
 training). The exported graph is the inference copy torch would run (BatchNorm folded), with the CoordConv
 channels as a constant (torch.linspace exports as a float64 Range, which makes the first Conv float64, and ONNX
@@ -75,21 +75,28 @@ class ExportableFeatures(torch.nn.Module):
         return f.head(f.resnet(x))
 
 
+def export_onnx(features: torch.nn.Module, image_size: int) -> bytes:
+    """The feature extractor as an ONNX model (input ``images`` (B, 3, S, S), output ``features``; the batch axis
+    free), for ONNX Runtime here and for other engines (``benchmarks/bench_engines.py`` feeds OpenVINO)."""
+    buf = io.BytesIO()
+    example = torch.zeros(1, 3, image_size, image_size)
+    # dynamo=False: the TorchScript exporter, which needs no onnxscript. Its deprecation and tracer warnings are
+    # about the exporter, not the user's run.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(ExportableFeatures(features, image_size).eval(), (example,), buf, input_names=["images"],
+                          output_names=["features"], opset_version=17, dynamo=False,
+                          dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
+    return buf.getvalue()
+
+
 class OnnxFeatures:
-    """An ONNX Runtime session of a (folded, eval-mode) feature extractor; call it like the module."""
+    """A (folded, eval-mode) feature extractor run by ONNX Runtime; call it like the module."""
 
     def __init__(self, features: torch.nn.Module, image_size: int, threads: int | None = None):
         import onnxruntime as ort
 
-        buf = io.BytesIO()
-        example = torch.zeros(1, 3, image_size, image_size)
-        # dynamo=False: the TorchScript exporter, which needs no onnxscript; the batch axis stays free. Its
-        # deprecation and tracer warnings are about the exporter, not the user's run.
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(ExportableFeatures(features, image_size).eval(), (example,), buf, input_names=["images"],
-                              output_names=["features"], opset_version=17, dynamo=False,
-                              dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
+        model = export_onnx(features, image_size)
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads or torch.get_num_threads()
         options.inter_op_num_threads = 1
@@ -97,8 +104,8 @@ class OnnxFeatures:
         # No spin-waiting after a run: the decoder runs in torch's threads right after, and ONNX Runtime's
         # spinning threads took their cores (1000 samples end to end: 8.2 ms against 6.2 ms in torch alone).
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self.session = ort.InferenceSession(buf.getvalue(), options, providers=["CPUExecutionProvider"])
+        self.runtime = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.session.run(None, {"images": x.detach().float().contiguous().numpy()})[0]
+        out = self.runtime.run(None, {"images": x.detach().float().contiguous().numpy()})[0]
         return torch.from_numpy(out)

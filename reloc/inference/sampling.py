@@ -174,12 +174,15 @@ def require_finite_poses(model: PosePosterior, R_BN33: torch.Tensor, t_BN3: torc
 
 
 def _onnx_features(model: PosePosterior) -> OnnxFeatures:
-    """An ONNX Runtime session of the fp32 inference copy, rebuilt (like it) when the weights change."""
-    features = _inference_features(model, torch.float32)
-    copies = _inference_copies[model]
+    """An ONNX Runtime engine of the fp32 inference copy, rebuilt (like it) when the weights change; the weights
+    key is read once per call (a frame's hot path), the torch copy built only to export it."""
+    copies = _inference_copies.setdefault(model, {})
+    if "slots" not in copies:
+        copies["slots"] = _tensor_slots(model.features)
     key = _weights_key(copies["slots"])
     cached = copies.get("onnxruntime")
     if cached is None or cached[0] != key:
+        features = _inference_features(model, torch.float32)
         cached = copies["onnxruntime"] = (key, OnnxFeatures(features, model.config.image_size))
     return cached[1]
 
