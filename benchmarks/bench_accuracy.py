@@ -1,7 +1,14 @@
 """Recall of the CVAE against the paper's baselines (apr, mdn, wta) at one training budget: a Table I of our own.
 
     .venv/bin/python benchmarks/bench_accuracy.py --out runs/accuracy [--minutes 25 | --iters 5000]
-        [--preset cpu] [--config overrides.yaml] [--scenes ceiling colors] [--methods apr mdn wta cvae]
+        [--preset cpu] [--config overrides.yaml] [--scenes ceiling colors]
+        [--methods apr mdn wta cvae-paper cvae] [--seed 0]
+
+Methods (``VARIANTS``): ``apr``, ``mdn`` (a Gaussian tangent-space mixture after BMDN; not Bingham) and ``wta``
+on the recipe's backbone; ``cvae-paper``, the paper's CVAE as written (q(z | y), world-frame head, no critic,
+plain prior sampling) on the same backbone and training recipe; ``cvae``, the recipe as shipped (with its
+critic stage and importance resampling where the recipe has them). Only the CVAE rows with a critic run the
+critic stage (``critic_iters``); every other row trains ``iters`` iterations and no more.
 
 Every (scene, method) pair is trained with ``reloc.training.train.train`` from the same preset (model and training
 config, batch size, seed) for the same number of iterations: ``--iters``, or with ``--minutes`` as many as the
@@ -37,13 +44,40 @@ from reloc.data import open_eval_data
 from reloc.device import resolve_device
 from reloc.evaluation.evaluate import evaluate
 from reloc.evaluation.metrics import THRESHOLDS, threshold_key
-from reloc.models import METHODS
 from reloc.models.checkpoint import configs_from, load_checkpoint, read_checkpoint
 from reloc.training.train import train
 from sequences.atomic import atomic_output
 
-GAMMA = {"ceiling": 0.05, "colors": 0.1}  # the paper's gamma for its ceiling scene; 0.1 elsewhere
+GAMMA = {"ceiling": 0.05, "colors": 0.1}
+# Method rows: (model class in reloc.models.METHODS, ModelConfig overrides). The paper's CVAE as written drops
+# this project's deviations (image-conditioned encoder, camera-frame head, critic).
+VARIANTS = {
+    "apr": ("apr", {}),
+    "mdn": ("mdn", {}),
+    "wta": ("wta", {}),
+    "cvae-paper": ("cvae", {"encoder_input": "pose", "translation_head": "world", "critic_depth": 0}),
+    "cvae": ("cvae", {}),
+}  # the paper's gamma for its ceiling scene; 0.1 elsewhere
 CALIBRATION_ITERS = (10, 40)
+
+
+def row_configs(variant: str, model_cfg, train_cfg, sample_cfg):
+    """(class name, ModelConfig, TrainConfig, importance factor) of one method row of ``VARIANTS``."""
+    method, overrides = VARIANTS[variant]
+    m_cfg = dataclasses.replace(model_cfg, **overrides)
+    has_critic = method == "cvae" and m_cfg.critic_depth > 0
+    if method != "cvae":
+        m_cfg = dataclasses.replace(m_cfg, critic_depth=0)  # the baselines have no critic to build
+    t_cfg = train_cfg if has_critic else dataclasses.replace(train_cfg, critic_iters=0)
+    return method, m_cfg, t_cfg, sample_cfg.importance_factor if has_critic else 1
+
+
+def cpu_model() -> str:
+    """``lscpu``'s model name (the machine every timing belongs to)."""
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return "unknown"
 
 
 def seconds_per_iter(spec: str, method: str, model_cfg, train_cfg, device: str) -> float:
@@ -108,7 +142,7 @@ def main() -> int:
     parser.add_argument("--preset", choices=recipe_names(), default="cpu")
     parser.add_argument("--config", type=Path, help="YAML with 'model:' / 'train:' overrides on the preset")
     parser.add_argument("--scenes", nargs="+", default=["ceiling", "colors"], choices=sorted(GAMMA))
-    parser.add_argument("--methods", nargs="+", default=["apr", "mdn", "wta", "cvae"])
+    parser.add_argument("--methods", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--eval-n", type=int, default=200, help="held-out views per scene")
     parser.add_argument("--samples", type=int, default=1000, help="posterior samples per view")
     parser.add_argument("--seed", type=int, default=0)
@@ -117,9 +151,6 @@ def main() -> int:
     parser.add_argument("--overwrite", action="store_true", help="retrain runs whose checkpoints differ")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args()
-    unknown = sorted(set(args.methods) - set(METHODS))
-    if unknown:
-        parser.error(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(sorted(METHODS))}")
     torch.set_num_threads(args.threads)
     recipe = load_recipe(args.preset)
     model_cfg, train_cfg, sample_cfg = recipe.model, recipe.train, recipe.sample
@@ -134,10 +165,13 @@ def main() -> int:
     if iters is None:
         for s in args.scenes:
             for m in args.methods:
-                calibration[f"{s}-{m}"] = sec = seconds_per_iter(specs[s], m, model_cfg, train_cfg, args.device)
+                method, m_cfg, t_cfg, _ = row_configs(m, model_cfg, train_cfg, sample_cfg)
+                t_cfg = dataclasses.replace(t_cfg, critic_iters=0)  # calibrate the main stage only
+                calibration[f"{s}-{m}"] = sec = seconds_per_iter(specs[s], method, m_cfg, t_cfg, args.device)
                 print(f"calibration {s:<8} {m:<5} {sec * 1e3:8.1f} ms/iter", flush=True)
         iters = max(1, int(args.minutes * 60 / max(calibration.values())))
     train_cfg = dataclasses.replace(train_cfg, iters=iters)
+
     print(f"budget: {iters} iterations of batch {train_cfg.batch_size}, preset {args.preset}, "
           f"load average {os.getloadavg()[0]:.2f}", flush=True)
 
@@ -145,24 +179,28 @@ def main() -> int:
                          "model": to_dict(model_cfg), "train": to_dict(train_cfg), "iters": iters,
                          "minutes": args.minutes, "eval_n": args.eval_n, "samples": args.samples,
                          "gamma": {s: GAMMA[s] for s in args.scenes}, "threads": args.threads,
-                         "calibration_s_per_iter": calibration},
+                         "calibration_s_per_iter": calibration, "seed": args.seed,
+                         "variants": {m: {"class": VARIANTS[m][0], "model_overrides": VARIANTS[m][1]}
+                                      for m in args.methods},
+                         "cpu_model": cpu_model()},
               "results": []}
     for s in args.scenes:
         frames = list(open_eval_data(f"{specs[s]}?n={args.eval_n}"))
         for m in args.methods:
+            method, m_cfg, t_cfg, factor = row_configs(m, model_cfg, train_cfg, sample_cfg)
             ckpt = args.out / f"{s}-{m}.pt"
             start = time.perf_counter()
-            reuse = not args.overwrite and reusable(ckpt, m, model_cfg, train_cfg)
+            reuse = not args.overwrite and reusable(ckpt, method, m_cfg, t_cfg)
             if reuse:
                 model, train_s = load_checkpoint(ckpt, resolve_device(args.device)), None
             else:
-                model = train([specs[s]], ckpt, model_cfg, train_cfg, method=m, device=args.device,
+                model = train([specs[s]], ckpt, m_cfg, t_cfg, method=method, device=args.device,
                               overwrite=args.overwrite, progress=not args.no_progress).model
                 train_s = time.perf_counter() - start
             result = evaluate(model, frames, n=args.samples, gamma=GAMMA[s], seed=args.seed,
-                              progress=not args.no_progress, total=len(frames))
+                              progress=not args.no_progress, total=len(frames), importance_factor=factor)
             row = {"scene": s, "method": m, "checkpoint": str(ckpt), "reused": reuse, "train_seconds": train_s,
-                   "load_average": os.getloadavg()[0], "eval": result.to_dict()}
+                   "importance_factor": factor, "load_average": os.getloadavg()[0], "eval": result.to_dict()}
             report["results"].append(row)
             loose = threshold_key(*THRESHOLDS[-1])
             print(f"{s:<8} {m:<5} {'reused' if reuse else f'trained {train_s:.0f} s'}: recall "
