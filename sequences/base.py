@@ -6,6 +6,8 @@ Conventions (used across the whole project):
 - ``T_prev_cur``: odometry increment, the current camera's pose in the previous camera's frame,
   so ``T_world_cur = T_world_prev @ T_prev_cur``.
 - Images are uint8 RGB arrays of shape (H, W, 3).
+- Depth, where a format has it: float32 (H, W) metres along the camera's z axis (not the ray), in the colour
+  image's pixel grid as far as the format registers it; 0 where there is no measurement.
 - Timestamps are seconds (float).
 """
 
@@ -62,6 +64,7 @@ class Frame:
     # Synthetic scenes only: every pose that renders exactly this image (the true posterior modes).
     true_modes_N44: np.ndarray | None = None
     flags: dict = field(default_factory=dict)
+    depth_m: np.ndarray | None = None  # float32 (H, W) z-depth in metres, 0 = none; None: the format has none
 
 
 class Sequence(_AbcSequence):
