@@ -27,12 +27,14 @@ def run(args) -> int:
     from reloc.cli.args import fmt, print_rows
     from reloc.errors import InputError
     from reloc.localization.demo import DemoConfig, run_demo, shipped_provenance
+    from reloc.visualization.recording import recording_config_from_args
 
     if args.iters is not None and not args.retrain:
         raise InputError(f"--iters {args.iters}: only with --retrain (the shipped checkpoint is already trained)")
     cfg = DemoConfig(train_overrides={} if args.iters is None else {"iters": args.iters})
     s = run_demo(args.out, cfg, device=args.device, retrain=args.retrain, overwrite=args.overwrite,
-                 progress=not args.no_progress, recorder_kwargs={"connect": args.connect, "serve": args.serve})
+                 progress=not args.no_progress, recorder_kwargs={"connect": args.connect, "serve": args.serve,
+                                                                  "config": recording_config_from_args(args)})
     f, single = s["filter"], s["single_image"]
 
     if s["shipped"]:

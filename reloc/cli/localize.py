@@ -70,7 +70,7 @@ def _run(args, fcfg, outputs) -> dict:
     from reloc.cli.args import check_filter_resources
     from reloc.localization.pipeline import LocalizeConfig, localize, log_scene, write_outputs
     from reloc.localization.sources import open_localize_sequence, open_sample_source
-    from reloc.visualization.recording import make_recorder
+    from reloc.visualization.recording import make_recorder, recording_config_from_args
 
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, seed=args.seed,
@@ -82,7 +82,8 @@ def _run(args, fcfg, outputs) -> dict:
     if args.importance_factor is None and cfg.importance_factor > 1:  # the checkpoint's own: before sampling
         check_filter_resources(args, fcfg, checkpoint_samples=True, importance_factor=cfg.importance_factor)
     recorder = make_recorder(outputs.tmp("--rrd") if "--rrd" in outputs else None, connect=args.connect,
-                             serve=args.serve, recording_name=seq.name, label=f"--rrd {args.rrd}")
+                             serve=args.serve, recording_name=seq.name, label=f"--rrd {args.rrd}",
+                             config=recording_config_from_args(args))
     with recorder:
         log_scene(recorder, seq)
         result = localize(seq, samples, cfg, recorder=recorder, progress=not args.no_progress,

@@ -10,12 +10,22 @@ Entities (all under a dedicated ``rr.RecordingStream``, never the global one):
   ``world/scene/points``;
 - per frame, on the ``frame`` (sequence) and ``time`` timelines: ``world/gt_camera`` (Transform3D),
   ``world/gt_camera/image`` (Pinhole + JPEG EncodedImage), ``world/est_camera`` (Transform3D),
-  ``world/est_camera/frustum`` (Pinhole), ``world/gt_trajectory``, ``world/est_trajectory`` (LineStrips3D),
-  ``world/samples``, ``world/particles`` (Points3D), ``world/hypotheses`` (Arrows3D), ``plots/<scalar>``
-  (Scalars), ``events`` (TextLog).
+  ``world/est_camera/frustum`` (Pinhole), ``world/gt_trajectory/open``, ``world/est_trajectory/open``
+  (LineStrips3D: the trajectory since the last closed block), ``world/samples``, ``world/particles``
+  (Points3D), ``world/hypotheses`` (Arrows3D), ``plots/<scalar>`` (Scalars), ``events`` (TextLog);
+- once per ``track_block_frames`` frames: ``world/gt_trajectory/done/<k>``, ``world/est_trajectory/done/<k>``
+  (LineStrips3D), block k of the trajectory, logged at the frame it closes and kept from then on. A viewer at
+  frame j thus draws exactly the trajectory up to j, while each frame sends at most one block's points: the
+  recording grows linearly with the run, not quadratically as when the whole trajectory is re-sent per frame.
 
 A state entity whose value is None in a frame (no estimate yet, no particles, ...) is cleared at that frame,
 so the viewer never shows a stale estimate as if it were current.
+
+Cost (``RecordingConfig``): the heavy entities (camera image, sample cloud, particles, hypotheses) can be
+logged every ``heavy_every``-th frame only, and at every frame with an event; the viewer then shows the last
+logged cloud in between. Poses, trajectories, errors, plots and events are logged for every frame, so every
+frame's estimate and error can still be scrubbed. Without a live viewer the plots are sent as columns when
+the recording closes (one call per plot instead of one per frame and plot).
 """
 
 from __future__ import annotations
@@ -133,6 +143,16 @@ class RecordingConfig:
     # min_free_mb, and 8 frames' worth of the largest frame so far.
     min_free_mb: float = 8.0
     flush_timeout_s: float = 60.0  # close(): the longest wait for the writer; past it the writer is wedged
+    # Log the heavy entities (image, samples, particles, hypotheses) every this many frames (1: every frame),
+    # and at every frame with an event. For long runs or slow disks: ``--record-every``.
+    heavy_every: int = 1
+    track_block_frames: int = 128  # trajectory points per closed block (see the module doc)
+
+    def __post_init__(self) -> None:
+        for name in ("heavy_every", "track_block_frames"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise RecordingError(f"recording config [{name}]: expected a positive integer, got {value!r}")
 
 
 # --- blueprint ---------------------------------------------------------------------------------------------
@@ -208,35 +228,45 @@ def _eye_for_plane(rect_xy, z_m: float, cams_lo_3=None, cams_hi_3=None) -> tuple
     return target_3 + 1.2 * size * direction_3 / np.linalg.norm(direction_3), target_3
 
 
-class _GrowingPolyline:
-    """Positions appended one per frame into a doubling buffer, split into segments at gaps.
+class _BlockedTrack:
+    """A trajectory as closed blocks of ``block`` points plus the open block, split into strips at gaps.
 
-    Hand-written because a whole trajectory is re-sent every frame (LineStrips3D has no append); the
-    doubling buffer keeps that an O(1) amortised append plus cheap slicing.
+    Hand-written because LineStrips3D has no append: re-sending the whole trajectory each frame makes a
+    recording quadratic in its length. Each closed block is sent once; the open block (at most ``block``
+    points, with the previous block's last point prepended so the line stays joined) is re-sent per frame.
     """
 
-    def __init__(self) -> None:
-        self._buf_N3 = np.empty((256, 3), np.float32)
-        self._n = 0
-        self._starts = [0]
+    def __init__(self, block: int) -> None:
+        self.block = block
+        self._open: list[list[np.ndarray]] = [[]]  # strips of the open block
+        self._joined: np.ndarray | None = None  # last point of the closed blocks, if the line goes on
+        self._n_open = 0
+        self.n_closed = 0  # number of closed blocks
 
-    def append(self, p_3: np.ndarray) -> None:
-        if self._n == len(self._buf_N3):
-            self._buf_N3 = np.concatenate([self._buf_N3, np.empty_like(self._buf_N3)])
-        self._buf_N3[self._n] = p_3
-        self._n += 1
+    def append(self, p_3: np.ndarray) -> list[np.ndarray] | None:
+        """Add a point; returns the strips of the block this point closes (to log once), else None."""
+        if not self._open[-1] and self._joined is not None:
+            self._open[-1].append(self._joined)  # join the new block's first strip to the previous block
+            self._joined = None
+        self._open[-1].append(np.asarray(p_3, np.float32))
+        self._n_open += 1
+        if self._n_open < self.block:
+            return None
+        closed = self.strips()
+        self._joined = self._open[-1][-1]
+        self._open, self._n_open = [[]], 0
+        self.n_closed += 1
+        return closed
 
     def break_here(self) -> None:
-        """The next point starts a new segment (no line across a kidnapping or a lost stretch)."""
-        if self._starts[-1] != self._n:
-            self._starts.append(self._n)
+        """The next point starts a new strip (no line across a kidnapping or a lost stretch)."""
+        self._joined = None
+        if self._open[-1]:
+            self._open.append([])
 
     def strips(self) -> list[np.ndarray]:
-        ends = [*self._starts[1:], self._n]
-        return [self._buf_N3[a:b] for a, b in zip(self._starts, ends, strict=True) if b > a]
-
-    def __len__(self) -> int:
-        return self._n
+        """The open block's strips (a strip needs two points to draw; a lone point is kept for the next)."""
+        return [np.stack(s) for s in self._open if s]
 
 
 # --- recorders --------------------------------------------------------------------------------------------
@@ -282,7 +312,7 @@ class Recorder:
 
     def __init__(self, rec: rr.RecordingStream, *, rrd_path: Path | None,
                  tmp_stack: contextlib.ExitStack | None, serve_url: str | None, config: RecordingConfig,
-                 tmp_path: Path | None = None, label: str | None = None):
+                 tmp_path: Path | None = None, label: str | None = None, live: bool = False):
         self._rec = rec
         self.rrd_path = rrd_path
         self._tmp_path = tmp_path  # the file rerun writes (renamed to rrd_path by close())
@@ -296,8 +326,12 @@ class Recorder:
         self._time_is_epoch: bool | None = None
         self._lut_256 = _viridis_lut_256()  # packed RGBA per weight level
         self._pinholes: dict[tuple, rr.Pinhole] = {}  # built once per (intrinsics, colour)
-        self._gt_track = _GrowingPolyline()
-        self._est_track = _GrowingPolyline()
+        self._gt_track = _BlockedTrack(config.track_block_frames)
+        self._est_track = _BlockedTrack(config.track_block_frames)
+        self._frames_logged = 0
+        # Without a live viewer the plots are sent as columns at close(): per plot, (frame, time, value) rows.
+        self._batch_scalars = not live
+        self._scalar_rows: dict[str, list[tuple[int, float, float]]] = {k: [] for k in SCALAR_NAMES}
         self._blueprint_sent = False
         self._log_series_styles()
 
@@ -422,32 +456,55 @@ class Recorder:
         if f.T_world_cam_gt is not None:
             T = _check_array(f.T_world_cam_gt, "T_world_cam_gt", (4, 4), f.index)
             rec.log("world/gt_camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-            self._gt_track.append(T[:3, 3])
+            closed_gt = self._gt_track.append(T[:3, 3])
         else:
+            closed_gt = None
             # No ground truth: drop the pose (the frustum falls back to the world origin); image still logged.
             rec.log("world/gt_camera", rr.Clear(recursive=False))
-        if f.image is not None:  # one row: the frustum and the image it shows
-            rec.log("world/gt_camera/image", pinhole(GT_COLOR), self._encode_image(f.image, f.index))
-        else:
-            rec.log("world/gt_camera/image", pinhole(GT_COLOR), rr.EncodedImage.cleared())
 
         # Estimate.
         if f.T_world_cam_est is not None:
             T = _check_array(f.T_world_cam_est, "T_world_cam_est", (4, 4), f.index)
             rec.log("world/est_camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
             rec.log("world/est_camera/frustum", pinhole(EST_COLOR))
-            self._est_track.append(T[:3, 3])
+            closed_est = self._est_track.append(T[:3, 3])
         else:
+            closed_est = None
             rec.log("world/est_camera", rr.Clear(recursive=True))
             self._est_track.break_here()
 
-        for path, track, color in (("world/gt_trajectory", self._gt_track, GT_COLOR),
-                                   ("world/est_trajectory", self._est_track, EST_COLOR)):
-            if len(track):
-                rec.log(path, rr.LineStrips3D(track.strips(), radii=_ui(cfg.line_radius_px),
-                                                colors=int(_packed_rgba(color)[0])))
+        for path, track, closed, color in (("world/gt_trajectory", self._gt_track, closed_gt, GT_COLOR),
+                                           ("world/est_trajectory", self._est_track, closed_est, EST_COLOR)):
+            style = {"radii": _ui(cfg.line_radius_px), "colors": int(_packed_rgba(color)[0])}
+            if closed is not None:
+                rec.log(f"{path}/done/{track.n_closed - 1}", rr.LineStrips3D(closed, **style))
+            strips = track.strips()
+            if strips or track.n_closed:  # nothing until the first point (e.g. a bag without ground truth)
+                rec.log(f"{path}/open", rr.LineStrips3D(strips, **style))
 
-        # Sample cloud, particles, hypotheses.
+        # The heavy entities: every heavy_every-th frame and at every event (the viewer keeps the last ones).
+        if self._frames_logged % cfg.heavy_every == 0 or f.events:
+            self._log_heavy(f, pinhole(GT_COLOR))
+        self._frames_logged += 1
+
+        for key in SCALAR_NAMES:
+            value = getattr(f, key)
+            if value is None:
+                continue
+            if self._batch_scalars:
+                self._scalar_rows[key].append((int(f.index), float(f.timestamp), float(value)))
+            else:
+                rec.log(f"plots/{key}", rr.Scalars(float(value)))
+
+        for ev in f.events:
+            level = EVENT_LEVELS.get(event_kind(ev), "INFO")
+            rec.log("events", rr.TextLog(ev, level=level))
+
+    def _log_heavy(self, f: FrameLog, gt_pinhole: rr.Pinhole) -> None:
+        """The camera image (with its frustum), the sample cloud, the particles and the hypotheses."""
+        rec, cfg = self._rec, self.config
+        image = rr.EncodedImage.cleared() if f.image is None else self._encode_image(f.image, f.index)
+        rec.log("world/gt_camera/image", gt_pinhole, image)  # one row: the frustum and the image it shows
         if f.samples_t_M3 is not None:
             t = _check_array(f.samples_t_M3, "samples_t_M3", (-1, 3), f.index).astype(np.float32)
             rec.log("world/samples", rr.Points3D(t, radii=_ui(cfg.sample_radius_px), colors=_SAMPLE_RGBA))
@@ -462,14 +519,17 @@ class Recorder:
         else:
             rec.log("world/hypotheses", rr.Clear(recursive=False))
 
-        for key in SCALAR_NAMES:
-            value = getattr(f, key)
-            if value is not None:
-                rec.log(f"plots/{key}", rr.Scalars(float(value)))
-
-        for ev in f.events:
-            level = EVENT_LEVELS.get(event_kind(ev), "INFO")
-            rec.log("events", rr.TextLog(ev, level=level))
+    def _send_scalar_columns(self) -> None:
+        """The buffered plots, one ``send_columns`` per plot on both timelines (file-only recordings)."""
+        for key, rows in self._scalar_rows.items():
+            if not rows:
+                continue
+            frame_N, time_N, value_N = (np.array(c) for c in zip(*rows, strict=True))
+            time_col = (rr.TimeColumn("time", timestamp=time_N) if self._time_is_epoch
+                        else rr.TimeColumn("time", duration=time_N))
+            self._rec.send_columns(f"plots/{key}", indexes=[rr.TimeColumn("frame", sequence=frame_N), time_col],
+                                   columns=rr.Scalars.columns(scalars=value_N))
+            rows.clear()
 
     def _set_time(self, timestamp: float) -> None:
         if self._time_is_epoch is None:
@@ -545,6 +605,7 @@ class Recorder:
             return
         if not self._blueprint_sent:
             self._send_blueprint(default_blueprint())
+        self._send_scalar_columns()
         self._check_space()
         self._closed = True
         try:
@@ -710,7 +771,8 @@ def make_recorder(
             stack.__exit__(*sys.exc_info())
         raise
     recorder = Recorder(rec, rrd_path=final_path, tmp_stack=stack, serve_url=serve_url, config=config,
-                        tmp_path=tmp if final_path is not None else None, label=label)
+                        tmp_path=tmp if final_path is not None else None, label=label,
+                        live=bool(connect or serve))
     if stack is not None:
         finaliser = weakref.finalize(recorder, _remove_if_left, tmp)
         stack.callback(finaliser.detach)
@@ -721,21 +783,34 @@ def make_recorder(
 
 
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:
-    """Add ``--connect [URL]`` and ``--serve``; the command itself owns ``--rrd OUT.rrd``."""
+    """Add ``--connect [URL]``, ``--serve`` and ``--record-every N``; the command itself owns ``--rrd OUT.rrd``."""
+    from reloc.cli.args import positive_int
+
     parser.add_argument(
         "--connect", nargs="?", const=DEFAULT_CONNECT_URL, default=None, metavar="URL",
         help=f"stream the recording to a running Rerun viewer (default: {DEFAULT_CONNECT_URL})")
     parser.add_argument("--serve", action="store_true",
                         help="host a Rerun gRPC server and web viewer in this process and stream to it")
+    parser.add_argument("--record-every", type=positive_int, default=RecordingConfig.heavy_every, metavar="N",
+                        help="log the camera image, sample cloud, particles and hypotheses every N-th frame "
+                             "and at every event (default: every frame); poses, trajectories, errors, plots "
+                             "and events are logged every frame")
+
+
+def recording_config_from_args(args: argparse.Namespace) -> RecordingConfig:
+    """The ``RecordingConfig`` of ``--record-every`` (the defaults elsewhere)."""
+    return RecordingConfig(heavy_every=int(getattr(args, "record_every", RecordingConfig.heavy_every)))
 
 
 def make_recorder_from_args(args: argparse.Namespace, **kwargs: Any) -> Recorder | NullRecorder:
     """``make_recorder`` from ``--rrd`` (if the command has it), ``--connect`` and ``--serve``."""
     return make_recorder(getattr(args, "rrd", None), connect=getattr(args, "connect", None),
-                         serve=bool(getattr(args, "serve", False)), **kwargs)
+                         serve=bool(getattr(args, "serve", False)), config=recording_config_from_args(args),
+                         **kwargs)
 
 
 __all__ = [
     "DEFAULT_CONNECT_URL", "FrameLog", "NullRecorder", "Recorder", "RecordingConfig", "RecordingError",
     "add_rerun_args", "default_blueprint", "event_kind", "make_recorder", "make_recorder_from_args",
+    "recording_config_from_args",
 ]

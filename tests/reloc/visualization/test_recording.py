@@ -26,7 +26,7 @@ RERUN_CLI = Path(sys.executable).with_name("rerun")
 
 PER_FRAME_ENTITIES = [
     "/world/gt_camera", "/world/gt_camera/image", "/world/est_camera", "/world/est_camera/frustum",
-    "/world/gt_trajectory", "/world/est_trajectory", "/world/samples", "/world/particles", "/world/hypotheses",
+    "/world/gt_trajectory/open", "/world/est_trajectory/open", "/world/samples", "/world/particles", "/world/hypotheses",
     "/plots/t_err_m", "/plots/r_err_deg", "/plots/ess", "/plots/n_hypotheses", "/plots/w_ratio",
     "/plots/n_injected",
 ]
@@ -154,8 +154,8 @@ def test_content_round_trips(run_rrd):
     particles = column("/world/particles", "Points3D:positions")
     assert len(particles[5]) == len(frames[5].particles_t_N3)
     np.testing.assert_allclose(np.array(particles[5]), frames[5].particles_t_N3, atol=1e-5)
-    # The growing trajectory: frame i holds i + 1 ground-truth points, split at the kidnapping.
-    strips = column("/world/gt_trajectory", "LineStrips3D:strips")
+    # The trajectory (fewer frames than a block): frame i holds i + 1 ground-truth points, split at the kidnapping.
+    strips = column("/world/gt_trajectory/open", "LineStrips3D:strips")
     assert sum(len(s) for s in strips[len(frames) - 1]) == len(frames)
     assert [len(s) for s in strips[len(frames) - 1]] == [10, 10]
     errs = column("/plots/t_err_m", "Scalars:scalars")
@@ -167,6 +167,83 @@ def test_content_round_trips(run_rrd):
     decoded = cv2.cvtColor(cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     assert decoded.shape == frames[4].image.shape
     assert np.abs(decoded.astype(int) - frames[4].image).mean() < 8
+
+
+def _segments_shown(path: Path, entity: str, frame: int) -> set[tuple]:
+    """The line segments a viewer draws for ``entity`` (its closed blocks and its open block) at ``frame``."""
+    latest: dict[str, tuple[int, list]] = {}  # entity path -> (frame, strips) of its latest row at or before
+    for c in RrdReader(path).stream():
+        if c.is_static or not c.entity_path.startswith(entity + "/"):
+            continue
+        b = c.to_record_batch()
+        for f, strips in zip(b.column("frame").to_pylist(), b.column("LineStrips3D:strips").to_pylist(),
+                             strict=True):
+            if f <= frame and (c.entity_path not in latest or f >= latest[c.entity_path][0]):
+                latest[c.entity_path] = (f, strips)
+    return {(_pt(a), _pt(b)) for _, strips in latest.values() for s in strips
+            for a, b in zip(s[:-1], s[1:], strict=True)}
+
+
+def _pt(p) -> tuple[float, ...]:
+    """A point as the recording stores it (float32), rounded for comparison."""
+    return tuple(round(float(v), 4) for v in np.asarray(p, np.float32))
+
+
+def test_trajectory_in_blocks_shows_exactly_the_path_so_far(tmp_path):
+    """With blocks of 4 points, at every frame the viewer draws exactly the segments up to that frame, none across
+    the kidnapping (frame 10), and closed blocks are sent once."""
+    from reloc.visualization.recording import RecordingConfig
+
+    frames = fake_frames(20)
+    path = tmp_path / "blocks.rrd"
+    with make_recorder(path, config=RecordingConfig(track_block_frames=4)) as rec:
+        for f in frames:
+            rec.log_frame(f)
+    pts = [_pt(f.T_world_cam_gt[:3, 3]) for f in frames]
+    for j in (0, 3, 4, 5, 9, 10, 11, 13, 19):
+        want = {(pts[i - 1], pts[i]) for i in range(1, j + 1) if i != 10}
+        assert _segments_shown(path, "/world/gt_trajectory", j) == want, j
+    frames_of, _, _ = read_rows(path)
+    done = sorted(e for e in frames_of if e.startswith("/world/gt_trajectory/done/"))
+    assert len(done) == 5 and all(len(frames_of[e]) == 1 for e in done)
+
+
+def test_trajectory_rows_grow_linearly(tmp_path):
+    """300 frames send O(frames x block) trajectory points, not the whole path each frame (45 150 points)."""
+    from reloc.visualization.recording import RecordingConfig
+
+    frames = fake_frames(300, image_px=16, n_samples=4, n_particles=4)
+    path = tmp_path / "long.rrd"
+    with make_recorder(path, config=RecordingConfig(track_block_frames=16)) as rec:
+        for f in frames:
+            rec.log_frame(f)
+    sent = 0
+    for c in RrdReader(path).stream():
+        if c.entity_path.startswith("/world/gt_trajectory/"):
+            sent += sum(len(s) for row in c.to_record_batch().column("LineStrips3D:strips").to_pylist()
+                        for s in row)
+    assert 300 <= sent <= 300 * 18
+    assert _segments_shown(path, "/world/gt_trajectory", 299) == {
+        (_pt(a.T_world_cam_gt[:3, 3]), _pt(b.T_world_cam_gt[:3, 3]))
+        for a, b in zip(frames[:-1], frames[1:], strict=True) if b.index != 150}
+
+
+def test_heavy_entities_every_nth_frame_and_at_events(tmp_path):
+    from reloc.visualization.recording import RecordingConfig
+
+    frames = fake_frames(20)  # events at frames 3 (converged) and 10 (kidnapped)
+    path = tmp_path / "sparse.rrd"
+    with make_recorder(path, config=RecordingConfig(heavy_every=4)) as rec:
+        for f in frames:
+            rec.log_frame(f)
+    frames_of, _, _ = read_rows(path)
+    heavy = ["/world/gt_camera/image", "/world/samples", "/world/particles", "/world/hypotheses"]
+    for entity in heavy:
+        assert sorted(frames_of[entity]) == [0, 3, 4, 8, 10, 12, 16], entity
+    for entity in set(PER_FRAME_ENTITIES) - set(heavy):
+        assert sorted(frames_of[entity]) == list(range(20)), entity
+    with pytest.raises(RecordingError, match="heavy_every"):
+        RecordingConfig(heavy_every=0)
 
 
 def test_blueprint_is_saved(run_rrd):
