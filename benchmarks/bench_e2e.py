@@ -1,28 +1,42 @@
-"""End-to-end localization throughput, with and without a Rerun recording, and peak memory.
+"""End-to-end localization throughput, recording off and on (every frame, and every N-th frame), and peak memory.
 
-Runs ``reloc.localization.pipeline.localize`` over a synthetic ceiling sequence with a trained checkpoint (or the
-oracle posterior), twice on the same frames: recording off (the NullRecorder) and recording to an .rrd.
+Runs ``reloc.localization.pipeline.localize`` over the demo's ceiling sequence (seed 2040, kidnapped at frame
+150) with the shipped demo checkpoint (or any checkpoint, or the oracle posterior): recording off (the
+NullRecorder), recording every frame to an .rrd, and recording with the heavy entities every ``--record-every``
+frames; the variants interleaved over ``--rounds`` rounds, so drift of a shared machine hits them alike.
 Frames are rendered beforehand so only the localization itself is timed.
 
-    .venv/bin/python benchmarks/bench_e2e.py --checkpoint runs/ceiling.pt [--frames 300] [--threads 2] \
-
+    .venv/bin/python benchmarks/bench_e2e.py [--checkpoint reloc/assets/demo_ceiling.pt] [--frames 300]
+        [--rounds 3] [--record-every 5] [--engine auto] [--threads 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import platform
 import resource
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
+from reloc.inference.engines import ENGINES, set_default_engine
 from reloc.localization.pipeline import LocalizeConfig, localize
 from reloc.localization.sources import open_sample_source
-from reloc.visualization.recording import make_recorder
+from reloc.visualization.recording import RecordingConfig, make_recorder
 from sequences.base import Sequence
 from sequences.synthetic import make_scene
+
+DEMO_CHECKPOINT = Path(__file__).resolve().parents[1] / "reloc" / "assets" / "demo_ceiling.pt"
+
+
+def cpu_model() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or "unknown"
 
 
 class Prerendered(Sequence):
@@ -50,46 +64,51 @@ class Prerendered(Sequence):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", default="oracle")
+    ap.add_argument("--checkpoint", default=str(DEMO_CHECKPOINT))
     ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--sequence-seed", type=int, default=2040)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--record-every", type=int, default=5)
+    ap.add_argument("--engine", choices=ENGINES, default="auto")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--precision", default="auto")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    set_default_engine(args.engine)
     scene = make_scene("ceiling")
-    seq = Prerendered(scene.sequence(args.frames, seed=4242, kidnap_at=args.frames // 2))
+    seq = Prerendered(scene.sequence(args.frames, seed=args.sequence_seed, kidnap_at=args.frames // 2))
     cfg = LocalizeConfig()
-    rows = []
-    for label in ("recording off", "recording on"):
-        samples, _ = open_sample_source(
-            args.checkpoint, n=cfg.n_samples, seed=0, device="cpu", precision=args.precision
-        )
-        with tempfile.TemporaryDirectory() as tmp:
-            rrd = Path(tmp) / "run.rrd" if label == "recording on" else None
-            t0 = time.perf_counter()
-            with make_recorder(rrd) as rec:
-                result = localize(seq, samples, cfg, recorder=rec, progress=False)
-            wall = time.perf_counter() - t0
-            size = rrd.stat().st_size if rrd else 0
-        rows.append(
-            (label, wall / len(seq) * 1e3, len(seq) / wall, size / len(seq) / 1e3, result.metrics["converged_frame"])
-        )
-    print(
-        f"checkpoint {args.checkpoint}, {args.frames} frames, {args.threads} threads, "
-        f"M = {cfg.n_samples}, N = {cfg.filter.n_particles}"
-    )
-    print(f"{'':<14} {'ms/frame':>9} {'frames/s':>9} {'kB/frame':>9}")
-    for label, ms, fps, kb, _ in rows:
-        print(f"{label:<14} {ms:>9.1f} {fps:>9.1f} {kb:>9.1f}")
-    overhead = rows[1][1] / rows[0][1] - 1
-    print(
-        f"recording overhead: {overhead:.0%} of the time per frame "
-        f"(throughput {rows[1][2] / rows[0][2]:.0%} of recording off)"
-    )
+    variants = {"recording off": None, "recording on": RecordingConfig(),
+                f"on, heavy every {args.record_every}": RecordingConfig(heavy_every=args.record_every)}
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    sizes: dict[str, float] = {}
+    converged = set()
+    warm, _ = open_sample_source(args.checkpoint, n=cfg.n_samples, seed=0, device="cpu", precision=args.precision)
+    localize(seq, warm, cfg, progress=False, max_frames=10)  # compiles the filter's kernels; not timed
+    for _ in range(args.rounds):
+        for label, rcfg in variants.items():
+            samples, _ = open_sample_source(args.checkpoint, n=cfg.n_samples, seed=0, device="cpu",
+                                            precision=args.precision)
+            with tempfile.TemporaryDirectory() as tmp:
+                rrd = Path(tmp) / "run.rrd" if rcfg is not None else None
+                t0 = time.perf_counter()
+                with make_recorder(rrd, config=rcfg) as rec:
+                    result = localize(seq, samples, cfg, recorder=rec, progress=False)
+                times[label].append((time.perf_counter() - t0) / len(seq) * 1e3)
+                sizes[label] = rrd.stat().st_size / len(seq) / 1e3 if rrd else 0.0
+            converged.add((result.metrics["converged_frame"], result.metrics["ate_rmse_m"]))
+    print(f"CPU: {cpu_model()}; checkpoint {args.checkpoint}, engine {args.engine}, {args.frames} frames, "
+          f"{args.threads} threads, M = {cfg.n_samples}, N = {cfg.filter.n_particles}, {args.rounds} rounds")
+    print(f"{'':<24} {'ms/frame (median, min-max)':>28} {'kB/frame':>9} {'cost':>7}")
+    base = statistics.median(times["recording off"])
+    for label, ms in times.items():
+        med = statistics.median(ms)
+        print(f"{label:<24} {med:>12.1f} ({min(ms):.1f}-{max(ms):.1f}) {'':>6} {sizes[label]:>9.1f} "
+              f"{med / base - 1:>+7.0%}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident memory: {peak:.0f} MB (includes {len(seq)} pre-rendered frames)")
-    # Same frames, same samples: the two runs must localize alike.
-    assert rows[0][4] == rows[1][4], "recording changed the result"
+    # Same frames, same samples: every variant must localize alike.
+    assert len(converged) == 1, f"recording changed the result: {converged}"
 
 
 if __name__ == "__main__":
