@@ -22,8 +22,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=[r.name for r in recipes], metavar="RECIPE",
                    help="training recipe, listed below (default: cpu without a GPU, paper with one)")
     p.add_argument("--config", type=Path, help="YAML with 'model:' / 'train:' / 'sample:' overrides on the recipe")
-    p.add_argument("--method", help="pose posterior to train (default: cvae, the paper's; on --resume the "
-                   "checkpoint's)")
+    p.add_argument("--method", help="pose posterior to train: cvae (the paper's; the default), apr (single-pose "
+                   "regression), mdn (a mixture of Gaussians in translation and the rotation's tangent space, "
+                   "trained winner-takes-all after the paper's BMDN baseline; not a Bingham mixture), wta "
+                   "(VaPoR's winners-take-all); on --resume the checkpoint's")
     p.add_argument("--iters", type=int, help="number of iterations (overrides the config)")
     p.add_argument("--seed", type=int, help="base seed of every generator (overrides the config)")
     p.add_argument("--val", metavar="SPEC", help="held-out data for validation recall (synthetic: automatic)")

@@ -5,7 +5,9 @@ apr|mdn|wta``, checkpoints (the method name is stored), ``reloc.inference.sampli
 ``reloc localize`` and ``reloc kidnap`` treat them exactly as the CVAE:
 
 - ``apr``: absolute pose regression, one pose per image (the PoseNet / MapNet family, "MN" in Table I).
-- ``mdn``: a mixture density network trained winner-takes-all (Deng et al.'s Bingham mixture, "BMDN").
+- ``mdn``: a mixture density network trained winner-takes-all, after Deng et al.'s Bingham mixture ("BMDN") but
+  with Gaussian rotations in the tangent space, not Bingham ones: named "Gaussian tangent-space mixture" in
+  every table.
 - ``wta``: a latent-sample decoder trained winners-take-all (Zangeneh et al. 2023, "VaPoR").
 
 All three share the CVAE's feature extractor (``ModelConfig`` backbone and pooling), its translation
