@@ -8,6 +8,9 @@ right type when a default name is absent):
     /camera/camera_info       sensor_msgs/msg/CameraInfo (k = fx 0 cx 0 fy cy 0 0 1; no distortion)
     /odom                     nav_msgs/msg/Odometry, CUMULATIVE pose of the robot in frame "odom"
     /ground_truth/pose        geometry_msgs/msg/PoseStamped, T_world_cam in frame "world"
+    /camera/depth/image_raw   sensor_msgs/msg/Image (16UC1 mm or 32FC1 m), optional, registered to the
+                              colour image (same size); no fallback by type (raw colour images share it):
+                              the topic named by ``depth_topic``, else the one of ``DEPTH_TOPICS`` present
 
 Frames and conventions: the camera frame ("camera") has OpenCV axes (x right, y down, z forward), which
 is also ROS's optical-frame convention. We publish the camera's own pose as the odometry pose (base =
@@ -21,13 +24,16 @@ translation, slerp in rotation) between the bracketing messages, each at most ``
 at the ends the nearest message within ``max_time_gap_s`` is used. Images with no ground truth that
 close are dropped (counted in ``info()``); frames without odometry that close get
 ``T_prev_cur = None``. Increments: ``T_prev_cur = inv(T_odom_prev) @ T_odom_cur``. A bag without an
-odometry topic gets odometry derived from ground truth plus noise, as the datasets do.
+odometry topic gets odometry derived from ground truth plus noise, as the datasets do. Depth is not
+interpolated: each frame gets the depth message nearest its stamp, if one is at most ``depth_max_gap_s``
+away, else ``depth_m = None``; depth pixels are converted only when a frame is loaded.
 
-Writing (``write_mcap``): per frame a CameraInfo, an image, a PoseStamped and (when the frame has
-odometry) an Odometry, all stamped ``round(timestamp * 1e9)`` ns. Things ROS has no message for go in an
-MCAP metadata record named "cvae-reloc" (name, kidnapped frames, odometry gaps, source info) and the
-true modes, when known, in an attachment "true_modes.npz". Schemas carry complete ros2msg definitions
-(every dependency in a ``MSG:`` block), so any ROS 2 MCAP tool decodes the file.
+Writing (``write_mcap``): per frame a CameraInfo, an image, a PoseStamped, (when the frame has
+odometry) an Odometry and (when it has ``depth_m``) a depth Image, all stamped ``round(timestamp * 1e9)``
+ns. Things ROS has no message for go in an MCAP metadata record named "cvae-reloc" (name, kidnapped
+frames, odometry gaps, source info) and the true modes, when known, in an attachment "true_modes.npz".
+Schemas carry complete ros2msg definitions (every dependency in a ``MSG:`` block), so any ROS 2 MCAP tool
+decodes the file.
 """
 
 from __future__ import annotations
@@ -132,10 +138,19 @@ class McapTopics:
     camera_info: str = "/camera/camera_info"
     odometry: str = "/odom"
     ground_truth: str = "/ground_truth/pose"
+    depth: str = "/camera/depth/image_raw"
 
 
 COMPRESSED_TOPIC, RAW_TOPIC = "/camera/image/compressed", "/camera/image_raw"
 IMAGE_TYPES = ("sensor_msgs/CompressedImage", "sensor_msgs/Image")
+# Depth topics looked for when none is named: ours, then what common drivers publish (RealSense, OpenNI,
+# Azure Kinect, OAK). Not every one is registered to the colour camera: a bag holding two of them must name one.
+DEPTH_TOPICS = ("/camera/depth/image_raw", "/camera/aligned_depth_to_color/image_raw",
+                "/camera/camera/aligned_depth_to_color/image_raw", "/camera/depth_registered/image_raw",
+                "/camera/depth_registered/image_rect", "/camera/depth/image_rect_raw",
+                "/camera/camera/depth/image_rect_raw", "/depth/image_rect_raw", "/depth/image_raw",
+                "/depth_to_rgb/image_raw", "/stereo/depth")
+DEPTH_ENCODINGS = ("16UC1", "32FC1")  # millimetres as uint16, metres as float32; 0 (or NaN for 32FC1) = none
 
 
 # ---- small conversions ---------------------------------------------------------------------------------
@@ -163,6 +178,28 @@ def _T_from_pose_msg(pose, path: Path, field: str) -> np.ndarray:
 
 def _header_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def nearest_within(stamps_M: np.ndarray, query_N: np.ndarray, max_gap: int) -> np.ndarray:
+    """For each query (int ns), the index of the nearest of the sorted ``stamps_M`` (the earlier on a tie),
+    or -1 where none is at most ``max_gap`` away."""
+    if len(stamps_M) == 0:
+        return np.full(len(query_N), -1)
+    j = np.searchsorted(stamps_M, query_N)  # stamps_M[j - 1] < query <= stamps_M[j]
+    before, after = np.clip(j - 1, 0, len(stamps_M) - 1), np.clip(j, 0, len(stamps_M) - 1)
+    d_before, d_after = np.abs(query_N - stamps_M[before]), np.abs(stamps_M[after] - query_N)
+    best = np.where(d_after < d_before, after, before)
+    return np.where(np.minimum(d_before, d_after) <= max_gap, best, -1)
+
+
+def _log_time_keys(log_times: list[int]) -> list[tuple[int, int]]:
+    """A key per message: (log time, its rank among the messages of that log time, in file order)."""
+    seen: dict[int, int] = {}
+    keys = []
+    for lt in log_times:
+        keys.append((int(lt), seen.get(lt, 0)))
+        seen[lt] = seen.get(lt, 0) + 1
+    return keys
 
 
 def interpolate_poses(stamps_M: np.ndarray, poses_M44: np.ndarray, query_N: np.ndarray,
@@ -199,16 +236,39 @@ def interpolate_poses(stamps_M: np.ndarray, poses_M44: np.ndarray, query_N: np.n
 
 
 # ---- writing -------------------------------------------------------------------------------------------
+def _depth_msg(depth_m, image_shape: tuple, encoding: str, header: dict, where: str) -> dict:
+    """A sensor_msgs/Image of ``depth_m`` (metres, 0 = none), little-endian, rows unpadded."""
+    h, w = image_shape[:2]
+    if not isinstance(depth_m, np.ndarray) or depth_m.shape != (h, w) or depth_m.dtype.kind != "f":
+        what = f"{depth_m.dtype} {depth_m.shape}" if isinstance(depth_m, np.ndarray) else type(depth_m).__name__
+        raise FormatError(where, f"depth_m must be a float ({h}, {w}) array of metres like the image, "
+                          f"got {what}", field="depth_m")
+    d = depth_m.astype(np.float64)
+    valid = np.isfinite(d) & (d > 0)
+    if encoding == "16UC1":
+        mm = np.round(np.where(valid, d, 0) * 1000)
+        # Beyond 65.535 m does not fit in uint16: written as "no measurement" rather than clipped to a lie.
+        data = np.where(mm <= 65535, mm, 0).astype("<u2")
+    else:
+        data = np.where(valid, d, np.nan).astype("<f4")  # REP 118: NaN where a float depth image has none
+    return {"header": header, "height": h, "width": w, "encoding": encoding, "is_bigendian": 0,
+            "step": w * data.itemsize, "data": data.tobytes()}
+
+
 def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = None,
-               image_format: str = "jpeg", jpeg_quality: int = 95, metadata: dict | None = None,
-               progress: bool = True, overwrite: bool = False) -> Path:
+               image_format: str = "jpeg", jpeg_quality: int = 95, depth_encoding: str = "16UC1",
+               metadata: dict | None = None, progress: bool = True, overwrite: bool = False) -> Path:
     """Write ``seq`` as a ROS 2 MCAP bag at ``path`` (atomically); returns ``path``.
 
     ``image_format``: "jpeg" (lossy, ``jpeg_quality``), "png" (lossless) or "raw" (sensor_msgs/Image rgb8).
+    Frames with ``depth_m`` also get a depth Image on ``topics.depth``: ``depth_encoding`` "16UC1"
+    (millimetres, rounded; 0 = none) or "32FC1" (metres; NaN = none).
     An existing ``path`` raises FileExistsError unless ``overwrite``. Timestamps must be >= 0 s.
     """
     if image_format not in ("jpeg", "png", "raw"):
         raise OptionError(f"{path}: image_format must be 'jpeg', 'png' or 'raw', got {image_format!r}")
+    if depth_encoding not in DEPTH_ENCODINGS:
+        raise OptionError(f"{path}: depth_encoding must be '16UC1' or '32FC1', got {depth_encoding!r}")
     topics = topics or McapTopics()
     image_topic = topics.image or (RAW_TOPIC if image_format == "raw" else COMPRESSED_TOPIC)
     path = Path(path)
@@ -226,6 +286,7 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
     T_odom_cam = np.eye(4)  # the odometry frame starts at the first camera pose
     has_odometry = False
     pending_odometry: list[tuple[int, np.ndarray]] = []
+    depth_frames = 0
     with atomic_output(path, overwrite=overwrite) as tmp, open(tmp, "wb") as stream:
         writer = Ros2Writer(stream)
         image_type = "sensor_msgs/Image" if image_format == "raw" else "sensor_msgs/CompressedImage"
@@ -248,6 +309,13 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
                 msg = {"header": header, "format": image_format,
                        "data": encode_image(frame.image, ext, jpeg_quality=jpeg_quality)}
             writer.write_message(image_topic, schemas[image_type], msg, log_time=ns)
+            if frame.depth_m is not None:
+                depth = _depth_msg(frame.depth_m, frame.image.shape, depth_encoding, header, f"{seq.name} frame {i}")
+                if "sensor_msgs/Image" not in schemas:  # registered on first use: bags without depth lack it
+                    schemas["sensor_msgs/Image"] = writer.register_msgdef(full_name("sensor_msgs/Image"),
+                                                                          ros2msg_schema("sensor_msgs/Image"))
+                writer.write_message(topics.depth, schemas["sensor_msgs/Image"], depth, log_time=ns)
+                depth_frames += 1
             writer.write_message(topics.ground_truth, schemas["geometry_msgs/PoseStamped"], {
                 "header": {"stamp": _stamp(ns), "frame_id": WORLD_FRAME},
                 "pose": _pose_msg(frame.T_world_cam)}, log_time=ns)
@@ -271,6 +339,7 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
         writer.add_metadata(META_NAME, {
             "version": META_VERSION, "name": seq.name, "source_format": seq.format, "n_frames": str(n),
             "image_topic": image_topic, "odometry": "topic" if has_odometry else "none",
+            **({"depth_topic": topics.depth, "depth_encoding": depth_encoding} if depth_frames else {}),
             "kidnapped_frames": json.dumps([i for i, k in enumerate(kidnapped) if k]),
             "odometry_gaps": json.dumps(gaps if has_odometry else []),
             "conventions": "ground truth = T_world_cam (OpenCV/optical camera axes); odometry = cumulative "
@@ -326,6 +395,33 @@ def _decode_image(msg, schema_short: str, path: Path, field: str) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+def _message_field(topic: str, log_time: int) -> str:
+    return f"{topic} message at log time {log_time} ns"
+
+
+def _decode_depth(msg, path: Path, field: str) -> np.ndarray:
+    """A 16UC1 (mm) or 32FC1 (m) sensor_msgs/Image as float32 metres, 0 where it has no measurement."""
+    h, w, step, enc = int(msg.height), int(msg.width), int(msg.step), str(msg.encoding)
+    kind = {"16UC1": "u2", "32FC1": "f4"}.get(enc.upper())
+    if kind is None:
+        raise FormatError(path, f"depth encoding {enc!r} is not supported (16UC1 millimetres, 32FC1 metres)",
+                          field=f"{field}.encoding")
+    dtype = np.dtype((">" if msg.is_bigendian else "<") + kind)
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if step < w * dtype.itemsize or data.size < h * step:
+        raise FormatError(path, f"{data.size} bytes do not hold {h} rows of step {step} for a {w}x{h} "
+                          f"{enc} depth image", field=f"{field}.data")
+    # Rows may be padded beyond w pixels: keep the first w of each, then read them in the message's byte order.
+    rows = np.ascontiguousarray(data[: h * step].reshape(h, step)[:, : w * dtype.itemsize])
+    raw = rows.view(dtype).reshape(h, w)
+    if kind == "u2":
+        return raw.astype(np.float32) / np.float32(1000)  # 0 mm stays 0: no measurement
+    depth = raw.astype(np.float32)
+    # 32FC1 marks "none" with NaN (REP 118: +-inf for out of range); negative or zero is no depth either.
+    depth[~np.isfinite(depth) | (depth <= 0)] = 0
+    return depth
+
+
 class McapSequence(Sequence):
     """A ROS 2 MCAP bag (see the module doc for topics, matching and conventions).
 
@@ -333,6 +429,9 @@ class McapSequence(Sequence):
     one channel of the right type. An explicitly named topic must exist. ``intrinsics`` overrides (or
     replaces a missing) CameraInfo. ``odometry_noise`` / ``odometry_seed`` only matter for bags without
     odometry. ``T_base_cam``: the camera's pose in the frame that odometry and ground truth describe.
+    ``depth_topic``: a sensor_msgs/Image depth topic registered to the colour image (None: the one of
+    ``DEPTH_TOPICS`` present, if exactly one; "": no depth); ``depth_max_gap_s``: how far from a frame's stamp
+    its depth message may be.
     """
 
     format = "mcap"
@@ -340,7 +439,8 @@ class McapSequence(Sequence):
     def __init__(self, path: str | Path, *, image_topic: str | None = None, camera_info_topic: str | None = None,
                  odometry_topic: str | None = None, ground_truth_topic: str | None = None,
                  intrinsics: Intrinsics | None = None, max_time_gap_s: float = 0.1,
-                 T_base_cam: np.ndarray | None = None,
+                 T_base_cam: np.ndarray | None = None, depth_topic: str | None = None,
+                 depth_max_gap_s: float = 0.05,
                  odometry_noise: OdometryNoise | None = DEFAULT_ODOMETRY_NOISE, odometry_seed: int = 0):
         path = Path(path)
         if path.is_dir() and is_mcap(path):
@@ -349,6 +449,10 @@ class McapSequence(Sequence):
         if not path.is_file():
             raise MissingDataError(f"{path}: no such MCAP file")
         max_time_gap_s = checked_option(path, "max_time_gap_s", max_time_gap_s, float, lo=0, lo_open=True)
+        depth_max_gap_s = checked_option(path, "depth_max_gap_s", depth_max_gap_s, float, lo=0)
+        if depth_topic is not None and not isinstance(depth_topic, str):
+            raise OptionError(f"{path}: option depth_topic: expected a topic name, or '' for no depth, "
+                              f"got {depth_topic!r}")
         T_base_cam = None if T_base_cam is None else check_pose(np.asarray(T_base_cam, float), path,
                                                                 field="T_base_cam option")
         with open(path, "rb") as stream:
@@ -364,17 +468,21 @@ class McapSequence(Sequence):
             self._meta = meta
             wanted_image = image_topic or meta.get("image_topic")
             topics = McapTopics()
+            # Depth images are images too: never the colour image unless named so.
+            not_colour = {t for t in self._channels if "depth" in t.lower()} | {depth_topic, meta.get("depth_topic")}
             self.image_topic = self._resolve("image", image_topic, [wanted_image, COMPRESSED_TOPIC, RAW_TOPIC],
-                                             IMAGE_TYPES, required=True)
+                                             IMAGE_TYPES, required=True, exclude=not_colour)
             self.ground_truth_topic = self._resolve("ground truth", ground_truth_topic, [topics.ground_truth],
                                                     ("geometry_msgs/PoseStamped",), required=True)
             self.camera_info_topic = self._resolve("camera info", camera_info_topic, [topics.camera_info],
                                                    ("sensor_msgs/CameraInfo",), required=intrinsics is None)
             self.odometry_topic = self._resolve("odometry", odometry_topic, [topics.odometry],
                                                 ("nav_msgs/Odometry",), required=False)
+            self.depth_topic = self._resolve_depth(depth_topic, meta.get("depth_topic"))
             scan = [t for t in (self.image_topic, self.ground_truth_topic, self.camera_info_topic,
-                                self.odometry_topic) if t]
+                                self.odometry_topic, self.depth_topic) if t]
             image_log, image_stamp, gt, odo, info_msg = [], [], [], [], None
+            depth_log, depth_stamp, self._depth_encoding = [], [], None
             try:
                 for _schema, channel, message, msg in reader.iter_decoded_messages(topics=scan):
                     t = channel.topic
@@ -387,6 +495,11 @@ class McapSequence(Sequence):
                     elif t == self.odometry_topic:
                         odo.append((_header_ns(msg.header), message.log_time,
                                     _T_from_pose_msg(msg.pose.pose, path, f"{t}[{len(odo)}].pose.pose")))
+                    elif t == self.depth_topic:
+                        # Only where and when: the pixels are converted when a frame is loaded.
+                        depth_log.append(message.log_time)
+                        depth_stamp.append(_header_ns(msg.header))
+                        self._depth_encoding = self._depth_encoding or str(msg.encoding)
                     elif t == self.camera_info_topic and info_msg is None:
                         info_msg = msg
             except (McapError, ValueError, IndexError, EOFError) as exc:
@@ -401,11 +514,7 @@ class McapSequence(Sequence):
         # Frame time: header stamps, unless the recorder left them all unset.
         stamps = np.array(image_stamp if any(image_stamp) else image_log, dtype=np.int64)
         # Several images may share a log time: key each by (log time, its rank among those in file order).
-        seen: dict[int, int] = {}
-        keys = []
-        for lt in image_log:
-            keys.append((int(lt), seen.get(lt, 0)))
-            seen[lt] = seen.get(lt, 0) + 1
+        keys = _log_time_keys(image_log)
         order = np.argsort(stamps, kind="stable")
         stamps = stamps[order]
         max_gap = int(max_time_gap_s * 1e9)
@@ -444,26 +553,34 @@ class McapSequence(Sequence):
             self.odometry_source = (f"derived from ground truth + {odometry_noise} (seed {odometry_seed}): "
                                     "the bag has no nav_msgs/Odometry topic")
         self._modes = self._read_modes(n) if n == len(image_log) else [None] * n
+        self.depth_max_gap_s = depth_max_gap_s
+        self._depth_keys = self._pair_depth(depth_log, depth_stamp, round(depth_max_gap_s * 1e9))
         self.name = meta.get("name") or path.stem
 
     # -- helpers --
     def _topic_list(self) -> str:
         return ", ".join(f"{t} ({s})" for t, s in sorted(self._channels.items())) or "none"
 
+    def _explicit(self, role: str, topic: str, types: tuple) -> str:
+        """A topic named by an option: it must exist and have one of ``types``."""
+        option = f"{role.replace(' ', '_')}_topic"
+        if topic not in self._channels:
+            raise MissingDataError(f"{self.path}: option {option}: {role} topic {topic} is not in the file; "
+                                   f"topics: {self._topic_list()}")
+        if self._channels[topic] not in types:
+            raise FormatError(self.path, f"option {option}: {role} topic {topic} has type "
+                              f"{self._channels[topic]}, expected {' or '.join(types)}", field=topic)
+        return topic
+
     def _resolve(self, role: str, explicit: str | None, defaults: list, types: tuple, *,
-                 required: bool) -> str | None:
+                 required: bool, exclude: set = frozenset()) -> str | None:
+        """The topic named, else the first default present, else the one channel of ``types`` not in ``exclude``."""
         if explicit is not None:
-            if explicit not in self._channels:
-                raise MissingDataError(f"{self.path}: {role} topic {explicit} is not in the file; "
-                                       f"topics: {self._topic_list()}")
-            if self._channels[explicit] not in types:
-                raise FormatError(self.path, f"{role} topic {explicit} has type {self._channels[explicit]}, "
-                                  f"expected {' or '.join(types)}", field=explicit)
-            return explicit
+            return self._explicit(role, explicit, types)
         for d in defaults:
             if d and self._channels.get(d) in types:
                 return d
-        candidates = [t for t, s in self._channels.items() if s in types]
+        candidates = [t for t, s in self._channels.items() if s in types and t not in exclude]
         if len(candidates) == 1:
             return candidates[0]
         if not required:
@@ -474,6 +591,39 @@ class McapSequence(Sequence):
         what = "several" if candidates else "no"
         raise MissingDataError(f"{self.path}: {what} {role} topic of type {' or '.join(types)} "
                                f"({', '.join(candidates) or 'none found'}); topics: {self._topic_list()}")
+
+    def _resolve_depth(self, explicit: str | None, written: str | None) -> str | None:
+        """The depth topic: the one named ("" for none), else the one we wrote, else the one of DEPTH_TOPICS.
+
+        Unlike the other roles there is no fallback to "the one channel of the type": raw colour images
+        are sensor_msgs/Image too.
+        """
+        if explicit == "":
+            return None
+        if explicit is not None:
+            if self._channels.get(explicit) == "sensor_msgs/CompressedImage":
+                raise FormatError(self.path, f"option depth_topic: {explicit} is a sensor_msgs/CompressedImage "
+                                  "topic; compressed depth (compressedDepth) is not supported: record the raw "
+                                  "sensor_msgs/Image depth topic instead", field=explicit)
+            return self._explicit("depth", explicit, ("sensor_msgs/Image",))
+        if written and self._channels.get(written) == "sensor_msgs/Image":
+            return written
+        candidates = [t for t in DEPTH_TOPICS if self._channels.get(t) == "sensor_msgs/Image" and t != self.image_topic]
+        if len(candidates) > 1:
+            raise MissingDataError(f"{self.path}: several depth topics ({', '.join(candidates)}); choose the one "
+                                   "registered to the colour image with the depth_topic option ('' for no depth)")
+        return candidates[0] if candidates else None
+
+    def _pair_depth(self, log_times: list[int], header_stamps: list[int], max_gap: int) -> list:
+        """Per frame, the key of the depth message nearest its stamp within ``max_gap`` ns, or None."""
+        if not self.depth_topic:
+            return [None] * len(self)
+        keys = _log_time_keys(log_times)
+        # Header stamps, unless the recorder left them all unset (as for the images).
+        stamps = np.array(header_stamps if any(header_stamps) else log_times, dtype=np.int64)
+        order = np.argsort(stamps, kind="stable")
+        nearest = nearest_within(stamps[order], self._stamps_ns, max_gap)
+        return [None if k < 0 else keys[order[k]] for k in nearest]
 
     @staticmethod
     def _track(msgs: list[tuple[int, int, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -533,61 +683,107 @@ class McapSequence(Sequence):
     def kidnapped_N(self) -> np.ndarray:
         return self._kidnapped.copy()
 
+    def _read_message(self, reader, topic: str, key: tuple[int, int], what: str):
+        log_time, nth = key
+        field = _message_field(topic, log_time)
+        msgs = reader.iter_decoded_messages(topics=[topic], starting_at=log_time, ending_at=log_time)
+        try:
+            return next(m for k, m in enumerate(msgs) if k == nth)[3]
+        except StopIteration:
+            raise FormatError(self.path, f"{what} message vanished", field=field) from None
+        except (McapError, ValueError, IndexError, EOFError) as exc:
+            raise FormatError(self.path, f"cannot decode ({exc})", field=field) from None
+
     def _load(self, i: int) -> Frame:
-        log_time, nth = self._image_keys[i]
-        field = f"{self.image_topic} message at log time {log_time} ns"
+        image_key, depth_key = self._image_keys[i], self._depth_keys[i]
         with open(self.path, "rb") as stream:
             reader, _ = _open_reader(self.path, stream)
-            msgs = reader.iter_decoded_messages(topics=[self.image_topic], starting_at=log_time,
-                                                ending_at=log_time)
-            try:
-                _schema, channel, _m, msg = next(m for k, m in enumerate(msgs) if k == nth)
-            except StopIteration:
-                raise FormatError(self.path, "image message vanished", field=field) from None
-            except (McapError, ValueError, IndexError, EOFError) as exc:
-                raise FormatError(self.path, f"cannot decode ({exc})", field=field) from None
-        return self._frame(i, msg, channel.topic, field)
+            msg = self._read_message(reader, self.image_topic, image_key, "image")
+            depth_msg = None if depth_key is None else self._read_message(reader, self.depth_topic, depth_key,
+                                                                          "depth")
+        depth = None
+        if depth_msg is not None:
+            depth_field = _message_field(self.depth_topic, depth_key[0])
+            depth = _decode_depth(depth_msg, self.path, depth_field), depth_field
+        return self._frame(i, msg, _message_field(self.image_topic, image_key[0]), depth)
 
-    def _frame(self, i: int, msg, topic: str, field: str) -> Frame:
-        image = check_image(_decode_image(msg, self._channels[topic], self.path, field), self.intrinsics,
-                            self.path, field=field)
+    def _frame(self, i: int, msg, field: str, depth: tuple[np.ndarray, str] | None) -> Frame:
+        """Frame ``i`` from its decoded image message and its depth map (with the field it came from)."""
+        image = check_image(_decode_image(msg, self._channels[self.image_topic], self.path, field),
+                            self.intrinsics, self.path, field=field)
+        depth_m = None
+        if depth is not None:
+            depth_m, depth_field = depth
+            if depth_m.shape != image.shape[:2]:
+                (dh, dw), (h, w) = depth_m.shape, image.shape[:2]
+                raise FormatError(self.path, f"depth is {dw}x{dh} but the colour image is {w}x{h}: depth must be "
+                                  "registered to the colour camera first (e.g. a driver's aligned_depth_to_color "
+                                  "topic); it is not resized here", field=depth_field)
         modes = self._modes[i]
         return Frame(image=image, T_world_cam=self._poses[i].copy(), timestamp=float(self._stamps_ns[i] / 1e9),
                      intrinsics=self.intrinsics, index=i, T_prev_cur=self._odometry[i],
-                     kidnapped=bool(self._kidnapped[i]), true_modes_N44=None if modes is None else modes.copy())
+                     kidnapped=bool(self._kidnapped[i]), true_modes_N44=None if modes is None else modes.copy(),
+                     depth_m=depth_m)
 
     def __iter__(self):
         # One pass over the file instead of one indexed read per frame (about 3x faster for JPEG bags).
         index = {key: i for i, key in enumerate(self._image_keys)}
-        pending: dict[int, Frame] = {}  # frames decoded before their turn (image stamps out of log order)
-        nxt, seen = 0, {}
+        # A depth message may be the nearest for several frames (a slower depth stream): kept until its last.
+        depth_users: dict[tuple[int, int], int] = {}
+        for key in self._depth_keys:
+            if key is not None:
+                depth_users[key] = depth_users.get(key, 0) + 1
+        images: dict[int, tuple] = {}  # frame -> (image message, field), read before its turn
+        depths: dict[tuple[int, int], tuple[np.ndarray, str]] = {}  # depth key -> (depth_m, field)
+        topics = [self.image_topic] + ([self.depth_topic] if depth_users else [])
+        nxt, seen = 0, {t: {} for t in topics}
         with open(self.path, "rb") as stream:
             reader, _ = _open_reader(self.path, stream)
             try:
-                for _s, channel, message, msg in reader.iter_decoded_messages(topics=[self.image_topic]):
-                    nth = seen.get(message.log_time, 0)
-                    seen[message.log_time] = nth + 1
-                    i = index.get((message.log_time, nth))
-                    if i is None:
-                        continue  # dropped: no ground truth near it
-                    field = f"{self.image_topic} message at log time {message.log_time} ns"
-                    pending[i] = self._frame(i, msg, channel.topic, field)
-                    while nxt in pending:
-                        yield pending.pop(nxt)
+                for _s, channel, message, msg in reader.iter_decoded_messages(topics=topics):
+                    topic, log_time = channel.topic, message.log_time
+                    nth = seen[topic].get(log_time, 0)
+                    seen[topic][log_time] = nth + 1
+                    field = _message_field(topic, log_time)
+                    if topic == self.image_topic:
+                        i = index.get((log_time, nth))
+                        if i is None:
+                            continue  # dropped: no ground truth near it
+                        images[i] = msg, field
+                    elif (log_time, nth) in depth_users:
+                        depths[log_time, nth] = _decode_depth(msg, self.path, field), field
+                    # Frames in order, each once its image (stamps may be out of log order) and depth are read.
+                    while nxt in images and (self._depth_keys[nxt] is None or self._depth_keys[nxt] in depths):
+                        yield self._frame(nxt, *images.pop(nxt), self._take_depth(nxt, depths, depth_users))
                         nxt += 1
             except (McapError, ValueError, IndexError, EOFError) as exc:
-                raise FormatError(self.path, f"cannot decode {self.image_topic} ({exc})") from None
+                raise FormatError(self.path, f"cannot decode {', '.join(topics)} ({exc})") from None
         if nxt != len(self):
-            raise FormatError(self.path, f"only {nxt} of {len(self)} image messages could be read again",
-                              field=self.image_topic)
+            raise FormatError(self.path, f"only {nxt} of {len(self)} frames could be read again (their image or "
+                              "depth message is gone)", field=self.image_topic)
+
+    def _take_depth(self, i: int, depths: dict, users: dict) -> tuple[np.ndarray, str] | None:
+        key = self._depth_keys[i]
+        if key is None:
+            return None
+        users[key] -= 1
+        if users[key] == 0:
+            return depths.pop(key)
+        depth_m, field = depths[key]
+        return depth_m.copy(), field  # another frame still needs it: never hand out the same array twice
 
     def info(self) -> dict:
         topics = {t: {"type": s, "messages": self._counts.get(t, 0)} for t, s in sorted(self._channels.items())}
         out = {"path": str(self.path), "topics": topics, "image_topic": self.image_topic,
                "ground_truth_topic": self.ground_truth_topic, "camera_info_topic": self.camera_info_topic,
                "odometry_topic": self.odometry_topic, "odometry": self.odometry_source,
+               "depth_topic": self.depth_topic or "none",
                "frames_dropped_without_ground_truth": self.dropped_without_ground_truth,
                "kidnapped_frames": np.flatnonzero(self._kidnapped).tolist()}
+        if self.depth_topic:
+            out["depth_encoding"] = self._depth_encoding or "none (no messages)"
+            out["depth_max_gap_s"] = self.depth_max_gap_s
+            out["frames_without_depth"] = sum(k is None for k in self._depth_keys)
         if self.distortion:
             out["distortion"] = self.distortion
         if self._meta:

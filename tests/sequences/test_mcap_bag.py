@@ -1,3 +1,4 @@
+import dataclasses
 import re
 from types import SimpleNamespace
 
@@ -9,13 +10,23 @@ from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as Ros2Writer
 from scipy.spatial.transform import Rotation
 
-from sequences.base import Intrinsics
+from sequences import mcap_bag
+from sequences._common import OptionError
+from sequences.base import Frame, Intrinsics
 from sequences.errors import FormatError, MissingDataError
 from sequences.geometry import make_T
-from sequences.mcap_bag import PRIMITIVES, McapSequence, _decode_image, full_name, ros2msg_schema, write_mcap
+from sequences.mcap_bag import (
+    PRIMITIVES,
+    McapSequence,
+    _decode_depth,
+    _decode_image,
+    full_name,
+    ros2msg_schema,
+    write_mcap,
+)
 from sequences.sevenscenes import SevenScenesSequence
 from sequences.synthetic import make_scene
-from tests.sequences._helpers import KITCHEN, require, subset
+from tests.sequences._helpers import KITCHEN, MemorySequence, require, subset
 
 
 @pytest.fixture(scope="module")
@@ -124,16 +135,18 @@ def test_existing_bag_is_kept_and_failures_leave_nothing(tmp_path, synthetic, ba
         write_mcap(synthetic, bag_jpeg, progress=False)
     assert bag_jpeg.stat().st_size == size
     bad = subset(synthetic, 3)
-    bad.frames[2].image = bad.frames[2].image[:10]
+    # A new frame: subset shares the fixture's frames, which later tests read.
+    bad.frames[2] = dataclasses.replace(bad.frames[2], image=bad.frames[2].image[:10])
     with pytest.raises(FormatError, match="frame 2"):
         write_mcap(bad, tmp_path / "bad.mcap", progress=False)
     assert list(tmp_path.iterdir()) == []
 
 
 # ---- a bag as a robot would record it ----------------------------------------------------------------
-def _robot_bag(path, *, with_ground_truth=True, with_odometry=True, width=8, height=6):
+def _robot_bag(path, *, with_ground_truth=True, with_odometry=True, width=8, height=6, extra=()):
     """Images (bgr8, padded rows) at 10 Hz from 0.05 s, ground truth at 100 Hz over [0.1, 0.5] s moving
-    x = t m and yaw = t rad, odometry at 50 Hz over [0, 0.6] s moving x = 2t in its own frame."""
+    x = t m and yaw = t rad, odometry at 50 Hz over [0, 0.6] s moving x = 2t in its own frame; ``extra``:
+    more (t, topic, type, message) events."""
     def stamp(t):
         ns = round(t * 1e9)
         return {"sec": ns // 10**9, "nanosec": ns % 10**9}, ns
@@ -146,7 +159,10 @@ def _robot_bag(path, *, with_ground_truth=True, with_odometry=True, width=8, hei
         w = Ros2Writer(f)
         s = {t: w.register_msgdef(full_name(t), ros2msg_schema(t)) for t in (
             "sensor_msgs/Image", "sensor_msgs/CameraInfo", "geometry_msgs/PoseStamped", "nav_msgs/Odometry")}
-        events = []
+        if any(e[2] == "sensor_msgs/CompressedImage" for e in extra):
+            s["sensor_msgs/CompressedImage"] = w.register_msgdef(full_name("sensor_msgs/CompressedImage"),
+                                                                 ros2msg_schema("sensor_msgs/CompressedImage"))
+        events = list(extra)
         for k in range(6):
             t = 0.05 + 0.1 * k
             bgr = np.zeros((height, width * 3 + 4), np.uint8)  # 4 bytes of row padding
@@ -260,3 +276,238 @@ def test_image_decoding_of_raw_encodings():
     bad = SimpleNamespace(height=1, width=1, step=4, encoding="rgba8", data=bytes(4))
     with pytest.raises(FormatError, match=r"x.mcap \[/img.encoding\]: image encoding 'rgba8' is not supported"):
         _decode_image(bad, "sensor_msgs/Image", "x.mcap", "/img")
+
+
+# ---- depth ---------------------------------------------------------------------------------------------
+DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
+FRAME_TIMES = [0.15, 0.25, 0.35, 0.45]  # the robot bag's frames with ground truth within 0.02 s
+
+
+def _depth_event(t, values_HW, *, topic=DEPTH_TOPIC, encoding="16UC1", bigendian=False, pad=0):
+    """A depth Image as a driver publishes it: ``values_HW`` in the encoding's unit, ``pad`` junk bytes per row."""
+    dtype = np.dtype((">" if bigendian else "<") + {"16UC1": "u2", "32FC1": "f4"}.get(encoding, "u1"))
+    h, w = values_HW.shape
+    rows = np.full((h, w * dtype.itemsize + pad), 0xAB, np.uint8)  # the padding must be skipped
+    rows[:, : w * dtype.itemsize] = np.ascontiguousarray(values_HW.astype(dtype)).view(np.uint8).reshape(h, -1)
+    ns = round(t * 1e9)
+    return (t, topic, "sensor_msgs/Image", {
+        "header": {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "cam"}, "height": h,
+        "width": w, "encoding": encoding, "is_bigendian": int(bigendian), "step": rows.shape[1],
+        "data": rows.tobytes()})
+
+
+def _with_depth(seq, seed=0):
+    """``seq``'s frames with random depth in [0.3, 9] m, 10 % of pixels without a measurement (0)."""
+    rng = np.random.default_rng(seed)
+    frames = []
+    for f in seq:
+        d = rng.uniform(0.3, 9.0, f.image.shape[:2]).astype(np.float32)
+        d[rng.random(d.shape) < 0.1] = 0
+        frames.append(dataclasses.replace(f, depth_m=d))
+    return MemorySequence(frames, name=seq.name)
+
+
+def _depth_values(seq) -> list:
+    """Each frame's depth as its one constant value (None where the frame has no depth)."""
+    out = []
+    for f in seq:
+        if f.depth_m is not None:
+            assert np.unique(f.depth_m).size == 1
+        out.append(None if f.depth_m is None else round(float(f.depth_m[0, 0]), 6))
+    return out
+
+
+@pytest.mark.parametrize("encoding, image_format", [("16UC1", "png"), ("32FC1", "raw")])
+def test_depth_round_trip(tmp_path, synthetic, encoding, image_format):
+    src = _with_depth(synthetic)
+    path = write_mcap(src, tmp_path / "d.mcap", image_format=image_format, depth_encoding=encoding,
+                      progress=False)
+    with open(path, "rb") as f:  # what other tools see
+        raw = [(m.log_time, d) for _, c, m, d in make_reader(f, decoder_factories=[DecoderFactory()])
+               .iter_decoded_messages(topics=["/camera/depth/image_raw"])]
+    assert [lt for lt, _ in raw] == [round(t * 1e9) for t in src.timestamps_N]
+    for (_, msg), frame in zip(raw, src, strict=True):
+        assert (msg.encoding, msg.is_bigendian, msg.height, msg.width) == (encoding, 0, *frame.depth_m.shape)
+        if encoding == "16UC1":
+            mm = np.frombuffer(msg.data, "<u2").reshape(frame.depth_m.shape)
+            assert np.array_equal(mm, np.round(frame.depth_m.astype(np.float64) * 1000))
+        else:  # float depth marks "no measurement" with NaN
+            metres = np.frombuffer(msg.data, "<f4").reshape(frame.depth_m.shape)
+            assert np.array_equal(np.isnan(metres), frame.depth_m == 0)
+    back = McapSequence(path)
+    assert back.depth_topic == "/camera/depth/image_raw"
+    info = back.info()
+    assert (info["depth_topic"], info["depth_encoding"], info["frames_without_depth"]) == (
+        "/camera/depth/image_raw", encoding, 0)
+    iterated = list(back)
+    for i, (a, b) in enumerate(zip(src, iterated, strict=True)):
+        assert b.depth_m.dtype == np.float32 and b.depth_m.shape == a.depth_m.shape
+        assert np.array_equal(b.depth_m == 0, a.depth_m == 0)
+        if encoding == "16UC1":  # millimetres: rounded to the nearest
+            assert np.abs(b.depth_m - a.depth_m).max() <= 0.0005 + 1e-6
+        else:
+            assert np.array_equal(b.depth_m, a.depth_m)
+        assert np.array_equal(back[i].depth_m, b.depth_m)
+
+
+def test_real_kitchen_depth_round_trips_to_the_millimetre(tmp_path):
+    seq_dir = require(KITCHEN / "seq-01")
+    frames, mms = [], []
+    for i in range(2):
+        rgb = cv2.cvtColor(cv2.imread(str(seq_dir / f"frame-{i:06d}.color.jpg")), cv2.COLOR_BGR2RGB)
+        mm = cv2.imread(str(seq_dir / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+        mm[mm == 65535] = 0  # 7-Scenes marks "no measurement" with 65535
+        frames.append(Frame(image=rgb, T_world_cam=np.loadtxt(seq_dir / f"frame-{i:06d}.pose.txt"),
+                            timestamp=i / 30, intrinsics=Intrinsics(585, 585, 320, 240, 640, 480), index=i,
+                            depth_m=mm.astype(np.float32) / 1000))
+        mms.append(mm)
+    assert (mms[0] == 0).any() and mms[0].max() > 1000  # real holes and metres of range
+    back = McapSequence(write_mcap(MemorySequence(frames), tmp_path / "k.mcap", progress=False))
+    for frame, mm in zip(back, mms, strict=True):
+        assert np.array_equal(np.round(frame.depth_m.astype(np.float64) * 1000).astype(np.uint16), mm)
+    # The same real map published big-endian with padded rows decodes to the same metres.
+    h, w = mms[0].shape
+    rows = np.zeros((h, 2 * w + 64), np.uint8)
+    rows[:, : 2 * w] = mms[0].astype(">u2").view(np.uint8).reshape(h, -1)
+    msg = SimpleNamespace(height=h, width=w, step=2 * w + 64, encoding="16UC1", is_bigendian=1, data=rows.tobytes())
+    assert np.array_equal(_decode_depth(msg, "k.mcap", "/d"), back[0].depth_m)
+
+
+@pytest.mark.parametrize("encoding, bigendian, pad", [("16UC1", False, 0), ("16UC1", True, 6),
+                                                      ("32FC1", True, 4), ("32FC1", False, 12)])
+def test_recorded_depth_byte_order_and_row_padding(tmp_path, encoding, bigendian, pad):
+    mm = (np.arange(48).reshape(6, 8) * 137 + 300).astype(np.uint16)  # > 255: both bytes matter
+    mm[0, :3] = 0
+    values = mm if encoding == "16UC1" else mm.astype(np.float32) / 1000
+    depth = [_depth_event(0.05 + 0.1 * k, values, encoding=encoding, bigendian=bigendian, pad=pad)
+             for k in range(6)]
+    seq = McapSequence(_robot_bag(tmp_path / "r.mcap", extra=depth), max_time_gap_s=0.02)
+    assert seq.depth_topic == DEPTH_TOPIC  # found by its usual name
+    expected = mm.astype(np.float32) / np.float32(1000)
+    for frame in [seq[0], *seq]:
+        assert frame.depth_m.dtype == np.float32
+        assert np.array_equal(frame.depth_m, expected)
+
+
+def test_invalid_depth_values_become_zero(tmp_path):
+    # Recorded as float metres: NaN, +-inf, negative and zero are "no measurement".
+    metres = np.array([[1.5, np.nan, np.inf], [-np.inf, -0.5, 0.0]], dtype=np.float32)
+    msg = SimpleNamespace(height=2, width=3, step=12, encoding="32FC1", is_bigendian=0, data=metres.tobytes())
+    depth = _decode_depth(msg, "x.mcap", "/d")
+    assert depth.tolist() == [[1.5, 0, 0], [0, 0, 0]]
+    # Written as millimetres: the same, and what uint16 cannot hold (beyond 65.535 m) is not clipped.
+    frame = subset(make_scene("ceiling").training_set(1, seed=0), 1)[0]
+    d = np.full(frame.image.shape[:2], 2.0, np.float32)
+    d[0, :5] = [np.nan, np.inf, -1.0, 70.0, 65.535]
+    back = McapSequence(write_mcap(MemorySequence([dataclasses.replace(frame, depth_m=d)]), tmp_path / "i.mcap",
+                                   image_format="png", progress=False))
+    got = back[0].depth_m
+    assert got[0, :5].tolist() == [0, 0, 0, 0, np.float32(65.535)] and np.all(got[1:] == 2.0)
+
+
+def test_depth_of_another_size_is_refused(tmp_path):
+    depth = [_depth_event(0.05 + 0.1 * k, np.full((3, 4), 1000)) for k in range(6)]
+    seq = McapSequence(_robot_bag(tmp_path / "r.mcap", extra=depth), max_time_gap_s=0.02)
+    assert len(seq) == 4  # opening does not look at the pixels
+    pattern = rf"\[{DEPTH_TOPIC} message at log time 150000000 ns\]: depth is 4x3 but the colour image is 8x6"
+    with pytest.raises(FormatError, match=pattern) as exc:
+        seq[0]
+    assert "registered" in str(exc.value) and "\n" not in str(exc.value)
+    with pytest.raises(FormatError, match=pattern):
+        list(seq)
+
+
+def test_unsupported_depth_encoding_is_named(tmp_path):
+    depth = [_depth_event(0.05 + 0.1 * k, np.full((6, 8), 7), encoding="8UC1") for k in range(6)]
+    seq = McapSequence(_robot_bag(tmp_path / "r.mcap", extra=depth), max_time_gap_s=0.02)
+    with pytest.raises(FormatError, match=rf"\[{DEPTH_TOPIC} message at log time \d+ ns.encoding\]: depth "
+                                          r"encoding '8UC1' is not supported \(16UC1 millimetres, 32FC1 metres\)"):
+        seq[1]
+
+
+def test_named_depth_topic_must_exist_and_be_raw_depth(tmp_path):
+    compressed = [(0.05 + 0.1 * k, "/camera/depth/image_raw/compressedDepth", "sensor_msgs/CompressedImage",
+                   {"header": {}, "format": "16UC1; compressedDepth", "data": b"\0" * 12}) for k in range(6)]
+    path = _robot_bag(tmp_path / "r.mcap", extra=compressed)
+    with pytest.raises(MissingDataError, match=r"r.mcap: option depth_topic: depth topic /camera/depth is not in "
+                                               r"the file; topics: /cam/image_raw \(sensor_msgs/Image\)"):
+        McapSequence(path, depth_topic="/camera/depth")
+    with pytest.raises(FormatError, match=r"\[/mocap/pose\]: option depth_topic: depth topic /mocap/pose has type "
+                                          r"geometry_msgs/PoseStamped, expected sensor_msgs/Image"):
+        McapSequence(path, depth_topic="/mocap/pose")
+    with pytest.raises(FormatError, match=r"option depth_topic: /camera/depth/image_raw/compressedDepth is a "
+                                          r"sensor_msgs/CompressedImage topic; compressed depth .* not supported"):
+        McapSequence(path, depth_topic="/camera/depth/image_raw/compressedDepth")
+    assert McapSequence(path, max_time_gap_s=0.02).depth_topic is None  # never picked by itself
+
+
+def test_bag_without_depth_has_none(tmp_path, bag_jpeg):
+    # The robot bag's colour images are sensor_msgs/Image, the depth type: they must not be taken for depth.
+    for seq in (McapSequence(_robot_bag(tmp_path / "r.mcap"), max_time_gap_s=0.02), McapSequence(bag_jpeg)):
+        assert seq.depth_topic is None and seq.info()["depth_topic"] == "none"
+        assert "frames_without_depth" not in seq.info()
+        assert seq[1].depth_m is None and all(f.depth_m is None for f in seq)
+
+
+def test_depth_can_be_turned_off_and_several_candidates_must_be_chosen(tmp_path):
+    values = np.full((6, 8), 1000)
+    depth = [_depth_event(0.05 + 0.1 * k, values, topic=topic) for k in range(6)
+             for topic in (DEPTH_TOPIC, "/camera/depth/image_rect_raw")]
+    path = _robot_bag(tmp_path / "r.mcap", extra=depth)
+    with pytest.raises(MissingDataError, match=rf"several depth topics \({DEPTH_TOPIC}, /camera/depth/image_rect_raw\)"
+                                               r"; choose the one registered .* with the depth_topic option"):
+        McapSequence(path)
+    chosen = McapSequence(path, max_time_gap_s=0.02, depth_topic="/camera/depth/image_rect_raw")
+    assert chosen.depth_topic == "/camera/depth/image_rect_raw" and chosen[0].depth_m[0, 0] == 1.0
+    off = McapSequence(path, max_time_gap_s=0.02, depth_topic="")
+    assert off.depth_topic is None and off[0].depth_m is None
+
+
+def test_depth_is_paired_by_nearest_stamp_within_the_tolerance(tmp_path):
+    # Frames at 0.15, 0.25, 0.35, 0.45 s; each depth map is constant, its value naming the message.
+    times = {0.14: 1, 0.18: 2, 0.26: 3, 0.43: 4, 0.46: 5}
+    depth = [_depth_event(t, np.full((6, 8), v * 1000)) for t, v in times.items()]
+    path = _robot_bag(tmp_path / "r.mcap", extra=depth)
+    tight = McapSequence(path, max_time_gap_s=0.02, depth_max_gap_s=0.02)
+    assert np.allclose(tight.timestamps_N, FRAME_TIMES)
+    # 0.15 -> 0.14 (not 0.18), 0.25 -> 0.26 (logged after the image), 0.35: none within 0.02 s, 0.45 -> 0.46.
+    assert _depth_values(tight) == [1.0, 3.0, None, 5.0]
+    assert [tight[i].depth_m is None for i in range(4)] == [False, False, True, False]
+    assert tight.info()["frames_without_depth"] == 1
+    loose = McapSequence(path, max_time_gap_s=0.02, depth_max_gap_s=0.1)
+    assert _depth_values(loose) == [1.0, 3.0, 4.0, 5.0]  # 0.35 -> 0.43 (0.08 s) rather than 0.26 (0.09 s)
+
+
+def test_one_depth_message_serves_several_frames(tmp_path):
+    depth = [_depth_event(t, np.full((6, 8), v * 1000)) for t, v in ((0.14, 1), (0.30, 2))]
+    seq = McapSequence(_robot_bag(tmp_path / "r.mcap", extra=depth), max_time_gap_s=0.02, depth_max_gap_s=0.1)
+    frames = list(seq)
+    assert _depth_values(frames) == [1.0, 2.0, 2.0, None] == [_depth_values([seq[i]])[0] for i in range(4)]
+    assert not np.shares_memory(frames[1].depth_m, frames[2].depth_m)
+
+
+def test_opening_does_not_decode_depth(tmp_path, monkeypatch):
+    calls = []
+    real = mcap_bag._decode_depth
+    monkeypatch.setattr(mcap_bag, "_decode_depth", lambda *a: calls.append(a[2]) or real(*a))
+    depth = [_depth_event(0.05 + 0.1 * k, np.full((6, 8), 1000)) for k in range(6)]
+    seq = McapSequence(_robot_bag(tmp_path / "r.mcap", extra=depth), max_time_gap_s=0.02)
+    assert len(seq.poses_N44) == len(seq.timestamps_N) == 4 and seq.info()["frames_without_depth"] == 0
+    assert calls == []
+    assert seq[2].depth_m[0, 0] == 1.0
+    assert calls == [f"{DEPTH_TOPIC} message at log time 350000000 ns"]
+
+
+def test_depth_options_are_checked(tmp_path, synthetic):
+    path = _robot_bag(tmp_path / "r.mcap")
+    with pytest.raises(OptionError, match=r"r.mcap: option depth_max_gap_s: expected a number >= 0, got -0.1"):
+        McapSequence(path, depth_max_gap_s=-0.1)
+    with pytest.raises(OptionError, match=r"option depth_topic: expected a topic name.*got 3"):
+        McapSequence(path, depth_topic=3)
+    with pytest.raises(OptionError, match=r"depth_encoding must be '16UC1' or '32FC1', got '16UC2'"):
+        write_mcap(_with_depth(synthetic), tmp_path / "e.mcap", depth_encoding="16UC2", progress=False)
+    bad = _with_depth(synthetic)
+    bad.frames[1].depth_m = bad.frames[1].depth_m[:, :5]
+    with pytest.raises(FormatError, match=r"frame 1 \[depth_m\]: depth_m must be a float \(128, 128\) array"):
+        write_mcap(bad, tmp_path / "bad.mcap", progress=False)
+    assert not (tmp_path / "bad.mcap").exists() and not (tmp_path / "e.mcap").exists()
