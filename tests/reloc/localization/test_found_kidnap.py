@@ -11,9 +11,9 @@ from reloc.localization.pipeline import LocalizeConfig, SampleSource, localize
 from reloc.models import build_model
 from reloc.models.base import PoseNormalization
 from sequences import open_sequence
-from sequences.base import Frame, Sequence
 from sequences.geometry import invert_T
 from sequences.mcap_bag import write_mcap
+from sequences.splice import SplicedSequence
 
 from ...sequences._helpers import KITCHEN, require
 
@@ -21,44 +21,11 @@ torch.set_num_threads(1)
 FIRST, SECOND, N = range(0, 20), range(426, 446), 40  # then 20 frames 1.28 m and 25 deg away
 
 
-class Spliced(Sequence):
-    """Two stretches of a real recording, the second's odometry continuing as if nothing happened."""
-
-    name, format = "kitchen-spliced", "test"
-
-    def __init__(self, src: Sequence):
-        self.src, self.idx = src, [*FIRST, *SECOND]
-        P = src.poses_N44[self.idx]
-        self._poses = P
-        self._odo = [None] + [invert_T(P[i - 1]) @ P[i] for i in range(1, N)]
-        self._odo[len(FIRST)] = self._odo[len(FIRST) - 1]  # the jump: the odometry reports a normal step
-
-    @property
-    def intrinsics(self):
-        return self.src.intrinsics
-
-    def __len__(self):
-        return N
-
-    @property
-    def poses_N44(self):
-        return self._poses
-
-    @property
-    def timestamps_N(self):
-        return np.arange(N) / 10.0
-
-    def _load(self, i):
-        f = self.src[self.idx[i]]
-        return Frame(image=f.image, T_world_cam=self._poses[i], timestamp=i / 10.0, intrinsics=f.intrinsics,
-                     index=i, T_prev_cur=self._odo[i])
-
-
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory):
-    src = open_sequence(require(KITCHEN / "seq-01"))
     path = tmp_path_factory.mktemp("bag") / "kitchen_spliced.mcap"
-    write_mcap(Spliced(src), path, progress=False)
+    exact = open_sequence(require(KITCHEN / "seq-01"), odometry_noise=None)
+    write_mcap(SplicedSequence(exact, [FIRST, SECOND], rate_hz=10.0), path, progress=False)
     return open_sequence(path)
 
 
