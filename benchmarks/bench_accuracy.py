@@ -45,6 +45,7 @@ from reloc.device import resolve_device
 from reloc.evaluation.evaluate import evaluate
 from reloc.evaluation.metrics import THRESHOLDS, threshold_key
 from reloc.models.checkpoint import configs_from, load_checkpoint, read_checkpoint
+from reloc.outputs import cpu_model
 from reloc.training.train import train
 from sequences.atomic import atomic_output
 
@@ -72,12 +73,6 @@ def row_configs(variant: str, model_cfg, train_cfg, sample_cfg):
     return method, m_cfg, t_cfg, sample_cfg.importance_factor if has_critic else 1
 
 
-def cpu_model() -> str:
-    """``lscpu``'s model name (the machine every timing belongs to)."""
-    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return "unknown"
 
 
 def seconds_per_iter(spec: str, method: str, model_cfg, train_cfg, device: str) -> float:

@@ -13,7 +13,6 @@ Frames are rendered beforehand so only the localization itself is timed.
 from __future__ import annotations
 
 import argparse
-import platform
 import resource
 import statistics
 import tempfile
@@ -25,6 +24,7 @@ import torch
 from reloc.inference.engines import ENGINES, set_default_engine
 from reloc.localization.pipeline import LocalizeConfig, localize
 from reloc.localization.sources import open_sample_source
+from reloc.outputs import cpu_model
 from reloc.visualization.recording import RecordingConfig, make_recorder
 from sequences.base import Sequence
 from sequences.synthetic import make_scene
@@ -32,11 +32,6 @@ from sequences.synthetic import make_scene
 DEMO_CHECKPOINT = Path(__file__).resolve().parents[1] / "reloc" / "assets" / "demo_ceiling.pt"
 
 
-def cpu_model() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown"
 
 
 class Prerendered(Sequence):
