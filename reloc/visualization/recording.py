@@ -50,6 +50,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from reloc.errors import RecordingWedgedError, RelocError
+from sequences._common import checked_number
 from sequences.atomic import atomic_output, room_left
 from sequences.base import Intrinsics
 from sequences.errors import OutputError
@@ -784,7 +785,12 @@ def make_recorder(
 
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:
     """Add ``--connect [URL]``, ``--serve`` and ``--record-every N``; the command itself owns ``--rrd OUT.rrd``."""
-    from reloc.cli.args import positive_int
+
+    def positive_int(text: str) -> int:
+        try:
+            return checked_number(text, int, lo=1)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
 
     parser.add_argument(
         "--connect", nargs="?", const=DEFAULT_CONNECT_URL, default=None, metavar="URL",
