@@ -20,6 +20,7 @@ import yaml
 from reloc.errors import InputError
 
 TRANSLATION_HEADS = ("world", "world+camera")  # ModelConfig.translation_head
+SYNTHESIS_MODES = ("off", "rotation", "depth")  # SynthesisConfig.mode
 PRECISIONS = ("fp32", "bf16", "auto")  # inference precision of the backbone, see reloc.inference.sampling
 
 
@@ -88,6 +89,35 @@ class AugmentConfig:
 
 
 @dataclass(frozen=True)
+class SynthesisConfig:
+    """Training views synthesised around the recorded poses (reloc.training.synthesis): the paper renders them
+    from a NeRF of the scene; here they are warps of the recorded frame itself. Recorded sequences only."""
+
+    # "off"; "rotation": the camera turned about its centre, an exact homography of the frame (no depth needed);
+    # "depth": turned and moved, the frame forward-warped with its depth (the data must have depth, Frame.depth_m).
+    mode: str = "off"
+    fraction: float = 0.5  # share of the training images replaced by a synthesised view
+    sigma_t_m: float = 0.10  # std of the camera's displacement per axis, metres (the paper's 10 cm; "depth" only)
+    sigma_deg: float = 10.0  # std of the camera's rotation per axis, degrees (the paper's 10 degrees)
+    # A view with less than this fraction of valid pixels is rejected and the recorded frame kept; the invalid
+    # pixels of an accepted view are filled from the valid ones. At the defaults, on 7-Scenes redkitchen at 171x128,
+    # 92 % of rotation views and 75 % of depth views are accepted (depth also lacks what the Kinect did not measure).
+    min_valid: float = 0.5
+
+    def validate(self, where: str = "train config") -> None:
+        if self.mode not in SYNTHESIS_MODES:
+            raise InputError(f"{where} [synthesis.mode]: expected one of {', '.join(SYNTHESIS_MODES)}, got "
+                             f"{self.mode!r}")
+        for name in ("fraction", "min_valid"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise InputError(f"{where} [synthesis.{name}]: expected a fraction in [0, 1], got "
+                                 f"{getattr(self, name)!r}")
+        for name in ("sigma_t_m", "sigma_deg"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise InputError(f"{where} [synthesis.{name}]: expected a number >= 0, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     iters: int = 30_000  # optimisation steps (the paper does not state its count)
     batch_size: int = 16  # images per step per process
@@ -139,6 +169,7 @@ class TrainConfig:
     # backbone were 3/4 of a critic step (ceiling, cpu preset: 17 + 37 of 75 ms on one thread).
     critic_pool: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)  # views around the poses (off: none)
     # Precision of the ResNet during training: "fp32" (the paper), "bf16" (autocast; the MLPs and the loss
     # stay fp32), or "auto" (bf16 where the hardware does it natively, see reloc.device.bf16_is_fast).
     backbone_precision: str = "fp32"
@@ -218,6 +249,7 @@ class TrainConfig:
                              f"{self.backbone_precision!r}")
         if not 0 < self.val_gamma <= 1:
             raise InputError(f"{where} [val_gamma]: expected a fraction in (0, 1], got {self.val_gamma!r}")
+        self.synthesis.validate(where)
 
 
 @dataclass(frozen=True)
@@ -335,6 +367,9 @@ def _coerce(value, hint, where: str):
     elif hint is str:
         if isinstance(value, str):
             return value
+        if isinstance(value, bool):  # e.g. ``mode: off``
+            raise InputError(f"{where}: expected text, got {value!r} (YAML reads an unquoted off, on, yes or no "
+                             f"as a boolean: quote it, e.g. \"off\")")
     else:  # pragma: no cover - every field above is one of these
         return value
     raise InputError(f"{where}: expected {hint.__name__}, got {value!r}")

@@ -154,6 +154,37 @@ def encode_image(image_rgb: np.ndarray, ext: str, *, jpeg_quality: int = 95) -> 
     return buf.tobytes()
 
 
+# Depth PNGs as the Kinect datasets store them (7-Scenes): uint16 millimetres; 0 and 65535 mean "no measurement".
+DEPTH_PNG_INVALID = (0, 65535)
+
+
+def read_depth_png_m(path: str | Path, width: int, height: int) -> np.ndarray:
+    """A 16-bit depth PNG in millimetres -> float32 (H, W) metres, 0 where there is no measurement.
+
+    FormatError naming the file when it is not a single-channel 16-bit image of ``width`` x ``height``.
+    """
+    path = Path(path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise MissingDataError(f"{path}: depth file is missing") from None
+    except OSError as exc:
+        raise FormatError(path, f"cannot read depth image ({exc.strerror or exc})") from None
+    raw = cv2.imdecode(_without_png_metadata(data), cv2.IMREAD_UNCHANGED) if data.size else None
+    if raw is None:
+        raise FormatError(path, "not a decodable depth image (empty, corrupt or unsupported encoding)")
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        channels = 1 if raw.ndim == 2 else raw.shape[2]
+        raise FormatError(path, f"expected a single-channel 16-bit depth image (millimetres), got {raw.dtype} "
+                          f"with {channels} channel(s)")
+    if raw.shape != (height, width):
+        raise FormatError(path, f"depth image is {raw.shape[1]}x{raw.shape[0]} but its colour image is "
+                          f"{width}x{height}")
+    depth_m = raw.astype(np.float32) * np.float32(1e-3)  # millimetres -> metres
+    depth_m[raw == DEPTH_PNG_INVALID[1]] = 0.0  # 0 mm is already 0 m
+    return depth_m
+
+
 def check_image(image: np.ndarray, intrinsics: Intrinsics, where: str | Path, *,
                 field: str | None = None) -> np.ndarray:
     """The image must be uint8 RGB of the size the intrinsics describe."""
@@ -235,6 +266,7 @@ class PosedImage:
     image_path: Path
     T_world_cam: np.ndarray
     segment: str  # the recording it belongs to (odometry never crosses a segment boundary)
+    depth_path: Path | None = None  # a 16-bit millimetre depth PNG beside the image, where the format has one
 
 
 class PosedImageSequence(Sequence):
@@ -304,9 +336,10 @@ class PosedImageSequence(Sequence):
     def _load(self, i: int) -> Frame:
         f = self._frames[i]
         image = check_image(read_image_rgb(f.image_path), self.intrinsics, f.image_path)
+        depth_m = None if f.depth_path is None else read_depth_png_m(f.depth_path, image.shape[1], image.shape[0])
         return Frame(image=image, T_world_cam=self._poses[i].copy(), timestamp=i / self.rate_hz,
                      intrinsics=self.intrinsics, index=i, T_prev_cur=self.odometry()[i],
-                     flags={"segment": f.segment, "image_path": str(f.image_path)})
+                     flags={"segment": f.segment, "image_path": str(f.image_path)}, depth_m=depth_m)
 
     def info(self) -> dict:
         noise = "none (exact increments)" if self.odometry_noise is None else (

@@ -3,6 +3,11 @@
 - ``frame-XXXXXX.pose.txt``: a 4x4 camera-to-world matrix (``T_world_cam``, OpenCV camera axes,
   metres), whitespace- or tab-separated rows. ``.color.png`` is the original image; ``.color.jpg`` is
   accepted too.
+- ``frame-XXXXXX.depth.png`` (optional): 16-bit z-depth in millimetres, 0 and 65535 = no measurement. It becomes
+  ``Frame.depth_m`` (metres, 0 = none); a frame without the file has ``depth_m = None``. 7-Scenes does not register
+  depth to colour (the Kinect's two cameras sit a few centimetres apart), so depth is a few pixels off the colour
+  image; the same intrinsics serve for both. Decoding it costs about 5 ms per 640x480 frame (the JPEG about 2 ms):
+  ``depth=False`` skips it.
 - ``TrainSplit.txt`` / ``TestSplit.txt``: one ``sequenceN`` line per sequence (``sequence2`` is ``seq-02``).
 - Intrinsics are not shipped; the standard values fx = fy = 585, cx = 320, cy = 240 (640x480) are used,
   scaled to the actual image size if the images were resized.
@@ -75,7 +80,7 @@ def read_split(root: Path, split: str) -> list[str]:
     return names
 
 
-def _sequence_frames(seq_dir: Path) -> list[PosedImage]:
+def _sequence_frames(seq_dir: Path, depth: bool) -> list[PosedImage]:
     pose_files = sorted((int(m.group(1)), p) for p in seq_dir.iterdir() if (m := POSE_FILE.match(p.name)))
     if not pose_files:
         raise MissingDataError(f"{seq_dir}: no frame-XXXXXX.pose.txt files")
@@ -86,7 +91,9 @@ def _sequence_frames(seq_dir: Path) -> list[PosedImage]:
         image = next((c for c in candidates if c.exists()), None)
         if image is None:
             raise MissingDataError(f"{candidates[0]}: image file is missing (nor is there a .color.jpg)")
-        frames.append(PosedImage(image, read_pose_file(pose_path), seq_dir.name))
+        depth_path = seq_dir / f"{stem}.depth.png"
+        frames.append(PosedImage(image, read_pose_file(pose_path), seq_dir.name,
+                                 depth_path if depth and depth_path.exists() else None))
     return frames
 
 
@@ -94,7 +101,8 @@ class SevenScenesSequence(PosedImageSequence):
     """A 7-Scenes scene (all its ``seq-XX`` folders, or those of one split) or one ``seq-XX`` folder.
 
     ``split``: None for every sequence in the folder (in order), ``"train"`` / ``"test"`` for those listed
-    in TrainSplit.txt / TestSplit.txt. ``intrinsics``: override the standard calibration.
+    in TrainSplit.txt / TestSplit.txt. ``intrinsics``: override the standard calibration. ``depth``: read the
+    ``.depth.png`` beside each colour image into ``Frame.depth_m`` (where there is one).
     ``odometry_noise``: None for exact increments. ``odometry_seed`` seeds the noise.
     """
 
@@ -102,10 +110,13 @@ class SevenScenesSequence(PosedImageSequence):
 
     def __init__(self, path: str | Path, *, split: str | None = None, rate_hz: float = 30.0,
                  intrinsics: Intrinsics | None = None,
-                 odometry_noise: OdometryNoise | None = DEFAULT_ODOMETRY_NOISE, odometry_seed: int = 0):
+                 odometry_noise: OdometryNoise | None = DEFAULT_ODOMETRY_NOISE, odometry_seed: int = 0,
+                 depth: bool = True):
         path = Path(path)
         if not path.is_dir():
             raise MissingDataError(f"{path}: not a folder")
+        if not isinstance(depth, bool):
+            raise OptionError(f"{path}: option depth: expected true or false, got {depth!r}")
         if SEQ_DIR.match(path.name) and any(path.glob("frame-*.pose.txt")):
             if split is not None:
                 raise OptionError(f"{path} is one sequence folder; split={split!r} applies to a scene folder")
@@ -120,10 +131,11 @@ class SevenScenesSequence(PosedImageSequence):
         for s in seq_names:
             if not (root / s).is_dir():
                 raise MissingDataError(f"{root / s}: sequence folder is missing (listed in the split file)")
-            frames.extend(_sequence_frames(root / s))
+            frames.extend(_sequence_frames(root / s, depth))
         super().__init__(frames, name=name, format=self.format, intrinsics=intrinsics, rate_hz=rate_hz,
                          odometry_noise=odometry_noise, odometry_seed=odometry_seed,
-                         info={"root": str(root), "split": split or "all"})
+                         info={"root": str(root), "split": split or "all",
+                               "depth": f"{sum(f.depth_path is not None for f in frames)} of {len(frames)} frames"})
 
     def default_intrinsics(self, width: int, height: int) -> Intrinsics:
         return DEFAULT_INTRINSICS.scaled(width, height)

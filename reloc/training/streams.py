@@ -1,4 +1,10 @@
-"""Training batches: photometric augmentation and the streams of scenes and sequences."""
+"""Training batches: photometric augmentation and the streams of scenes and sequences.
+
+View synthesis (``TrainConfig.synthesis``, reloc.training.synthesis) is for recorded sequences: each drawn frame
+is, with probability ``fraction``, replaced by a view warped to a pose near its own (from its own generator, whose
+state is part of the stream's). A synthetic scene renders any pose exactly and training draws fresh poses every
+batch, so there it is refused rather than silently ignored.
+"""
 
 from __future__ import annotations
 
@@ -8,17 +14,17 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from reloc.config import AugmentConfig, ModelConfig
+from reloc.config import AugmentConfig, ModelConfig, SynthesisConfig
 from reloc.data import (
     check_image,
     images_to_batch,
     is_synthetic,
     open_data,
     open_scene,
-    resize_shortest,
 )
 from reloc.errors import InputError
 from reloc.models.base import PoseNormalization
+from reloc.training.synthesis import resize_frame, synthesize
 from sequences.base import Sequence
 
 
@@ -129,52 +135,106 @@ class SceneStream:
         self.rng.bit_generator.state = state["rng"]
 
 
-class FrameDataset(torch.utils.data.Dataset):
-    """Frames of one or more sequences as (image resized to the shortest edge, T_world_cam), decoded once."""
+@dataclass
+class CachedFrame:
+    image: np.ndarray  # uint8 (h, w, 3), resized to the shortest edge
+    K_33: np.ndarray  # calibration of that resized image
+    depth_m: np.ndarray | None  # float32 (h, w) resized by nearest neighbour, when kept; None otherwise
 
-    def __init__(self, sequences: list[Sequence], resize_size: int, cache_bytes: int = 2 << 30):
+
+class FrameDataset(torch.utils.data.Dataset):
+    """Frames of one or more sequences as (image resized to the shortest edge, T_world_cam), decoded once.
+
+    ``keep_depth``: also keep each frame's depth at the image's new size (``frame(k).depth_m``; None where the
+    frame has none), for view synthesis.
+    """
+
+    def __init__(self, sequences: list[Sequence], resize_size: int, cache_bytes: int = 2 << 30, *,
+                 keep_depth: bool = False):
         self.sequences = sequences
         self.index = [(s, i) for s, seq in enumerate(sequences) for i in range(len(seq))]
         self.resize_size = resize_size
-        self.cache: dict[int, np.ndarray] = {}
+        self.keep_depth = keep_depth
+        self.cache: dict[int, CachedFrame] = {}
         self.cache_left = cache_bytes
         self.poses_N44 = np.concatenate([np.asarray(seq.poses_N44).reshape(-1, 4, 4) for seq in sequences])
 
     def __len__(self) -> int:
         return len(self.index)
 
+    def frame(self, k: int) -> CachedFrame:
+        cached = self.cache.get(k)
+        if cached is not None:
+            return cached
+        s, i = self.index[k]
+        seq = self.sequences[s]
+        frame = seq[i]
+        image, depth, K_33 = resize_frame(check_image(frame.image, f"{seq.name} frame {i}"),
+                                          frame.depth_m if self.keep_depth else None, frame.intrinsics,
+                                          self.resize_size)
+        cached = CachedFrame(image, K_33, depth)
+        size = image.nbytes + (0 if depth is None else depth.nbytes)
+        if size <= self.cache_left:
+            self.cache[k] = cached
+            self.cache_left -= size
+        return cached
+
     def __getitem__(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        image = self.cache.get(k)
-        if image is None:
-            s, i = self.index[k]
-            seq = self.sequences[s]
-            image = resize_shortest(check_image(seq[i].image, f"{seq.name} frame {i}"), self.resize_size)
-            if image.nbytes <= self.cache_left:
-                self.cache[k] = image
-                self.cache_left -= image.nbytes
-        return image, self.poses_N44[k]
+        return self.frame(k).image, self.poses_N44[k]
 
 
 class SequenceStream:
-    """Batches drawn epoch by epoch through a DistributedSampler (each rank sees its own share)."""
+    """Batches drawn epoch by epoch through a DistributedSampler (each rank sees its own share).
+
+    ``synthesis`` (mode not "off"): each drawn frame is replaced, with probability ``synthesis.fraction``, by a view
+    synthesised at a nearby pose (reloc.training.synthesis.synthesize; a rejected view keeps the frame), drawn from
+    a generator seeded by ``synthesis_seed``.
+    """
 
     def __init__(self, sequences: list[Sequence], cfg: ModelConfig, batch_size: int, *, seed: int,
-                 rank: int = 0, world_size: int = 1, crop_generator: torch.Generator | None = None):
-        self.dataset = FrameDataset(sequences, cfg.resize_size)
+                 rank: int = 0, world_size: int = 1, crop_generator: torch.Generator | None = None,
+                 synthesis: SynthesisConfig | None = None, synthesis_seed: int = 0):
+        self.synthesis = synthesis if synthesis is not None and synthesis.mode != "off" else None
+        needs_depth = self.synthesis is not None and self.synthesis.mode == "depth"
+        self.dataset = FrameDataset(sequences, cfg.resize_size, keep_depth=needs_depth)
         if len(self.dataset) < batch_size * world_size:
             raise InputError(f"{', '.join(s.name for s in sequences)}: {len(self.dataset)} frames are fewer "
                              f"than one batch ({batch_size} x {world_size} processes)")
+        if needs_depth:
+            self._require_depth()
         self.cfg, self.batch_size = cfg, batch_size
         self.sampler = torch.utils.data.DistributedSampler(self.dataset, num_replicas=world_size, rank=rank,
                                                            shuffle=True, seed=seed, drop_last=True)
         self.crop_generator = crop_generator
+        self.synthesis_rng = np.random.default_rng(synthesis_seed) if self.synthesis is not None else None
         self.epoch, self.position = 0, 0
         self._order: list[int] = []
         self._start_epoch()
 
+    def _require_depth(self) -> None:
+        """Refuse, before training, a sequence whose first frame has no depth (a frame of it without depth later
+        only keeps its recorded view)."""
+        start = 0
+        for seq in self.dataset.sequences:
+            if self.dataset.frame(start).depth_m is None:
+                raise InputError(f"train config [synthesis.mode]: mode depth needs depth images, and {seq.name} "
+                                 f"({seq.format}) has no depth (frame 0 has none); use mode rotation or off")
+            start += len(seq)
+
     def _start_epoch(self) -> None:
         self.sampler.set_epoch(self.epoch)
         self._order = list(self.sampler)
+
+    def _item(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame ``k``'s image and pose, or (with synthesis) those of a view near it."""
+        image, T_world_cam = self.dataset[k]
+        if self.synthesis is None or self.synthesis_rng.random() >= self.synthesis.fraction:
+            return image, T_world_cam
+        frame = self.dataset.frame(k)
+        view = synthesize(frame.image, frame.depth_m, frame.K_33, self.synthesis, self.synthesis_rng)
+        if view is None:
+            return image, T_world_cam
+        return view.image, T_world_cam @ view.T_src_new
 
     def next_batch(self) -> Batch:
         if self.position + self.batch_size > len(self._order):
@@ -182,27 +242,36 @@ class SequenceStream:
             self._start_epoch()
         ids = self._order[self.position:self.position + self.batch_size]
         self.position += self.batch_size
-        items = [self.dataset[k] for k in ids]
+        items = [self._item(k) for k in ids]
         images = images_to_batch([im for im, _ in items], self.cfg, crop_generator=self.crop_generator)
         return Batch(images, *_poses_to_tensors(np.stack([T for _, T in items])))
 
     def state_dict(self) -> dict:
-        return {"epoch": self.epoch, "position": self.position}
+        state = {"epoch": self.epoch, "position": self.position}
+        if self.synthesis_rng is not None:
+            state["synthesis_rng"] = self.synthesis_rng.bit_generator.state
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.epoch, self.position = int(state["epoch"]), int(state["position"])
+        if self.synthesis_rng is not None:
+            self.synthesis_rng.bit_generator.state = state["synthesis_rng"]
         self._start_epoch()
 
 
 def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: int, rank: int = 0,
                 world_size: int = 1, crop_generator: torch.Generator | None = None,
-                ambiguous_fraction: float = 0.0):
-    """Training specs -> (stream, normalisation). One synthetic scene, or one or more sequences."""
+                ambiguous_fraction: float = 0.0, synthesis: SynthesisConfig | None = None, synthesis_seed: int = 0):
+    """Training specs -> (stream, normalisation). One synthetic scene, or one or more sequences (``synthesis``
+    and its seed: see SequenceStream)."""
     if not specs:
         raise InputError("no training data given (--data)")
     if any(is_synthetic(s) for s in specs):
         if len(specs) != 1:
             raise InputError(f"a synthetic scene trains alone; got {len(specs)} data specs: {', '.join(specs)}")
+        if synthesis is not None and synthesis.mode != "off":
+            raise InputError(f"train config [synthesis.mode]: {specs[0]} renders every pose exactly and training "
+                             f"draws fresh poses every batch; view synthesis is for recorded sequences: use off")
         scene = open_scene(specs[0])
         stream = SceneStream(scene, cfg, batch_size, seed=seed, rank=rank, crop_generator=crop_generator,
                              ambiguous_fraction=ambiguous_fraction)
@@ -215,5 +284,5 @@ def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: in
         if len(seq) == 0:
             raise InputError(f"{spec}: the dataset has no frames")
     stream = SequenceStream(sequences, cfg, batch_size, seed=seed, rank=rank, world_size=world_size,
-                            crop_generator=crop_generator)
+                            crop_generator=crop_generator, synthesis=synthesis, synthesis_seed=synthesis_seed)
     return stream, PoseNormalization.from_positions(stream.dataset.poses_N44[:, :3, 3])

@@ -5,9 +5,9 @@ of lambda_r ||R_hat - R||_F + lambda_t ||t_hat - t||_2 (translations in the norm
 follows ``TrainConfig.beta_at``. AdamW. Augmentation on training batches only.
 
 Randomness: one base seed; every source has its own generator derived from (seed, rank, source): poses or
-frame order, crops, photometric jitter, latents; model initialisation is seeded inside ``fork_rng`` so the
-global RNG is never touched. All generator states go into the checkpoint, so ``resume=True`` continues
-exactly the trajectory an uninterrupted run would have taken. A resumed run must name the same data and
+frame order, crops, photometric jitter, latents, synthesised views; model initialisation is seeded inside
+``fork_rng`` so the global RNG is never touched. All generator states go into the checkpoint, so ``resume=True``
+continues exactly the trajectory an uninterrupted run would have taken. A resumed run must name the same data and
 method as the checkpoint, and the checkpoint must hold its optimiser and generator states.
 
 Divergence: the loss is checked before every optimiser step (both stages) and the weights before every
@@ -57,7 +57,8 @@ from reloc.training.streams import augment, make_stream
 from sequences.atomic import check_output
 
 BF16_RECALL_TOLERANCE = 0.01
-SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4, "critic": 5, "critic_pool": 6}
+SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4, "critic": 5, "critic_pool": 6,
+           "synthesis": 7}
 
 
 @dataclass
@@ -180,7 +181,9 @@ def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, devi
     # One data seed for all ranks: the DistributedSampler shares its permutation, scenes mix in the rank.
     stream, normalization = make_stream(data, model_cfg, train_cfg.batch_size, seed=derived_seed(seed, 0, "data"),
                                         rank=ctx.rank, world_size=ctx.world_size, crop_generator=crop_gen,
-                                        ambiguous_fraction=train_cfg.ambiguous_fraction)
+                                        ambiguous_fraction=train_cfg.ambiguous_fraction,
+                                        synthesis=train_cfg.synthesis,
+                                        synthesis_seed=derived_seed(seed, ctx.rank, "synthesis"))
 
     if ckpt is not None:
         model = model_from(ckpt, out)

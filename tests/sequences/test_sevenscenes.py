@@ -1,6 +1,8 @@
+import cv2
 import numpy as np
 import pytest
 
+from sequences._common import OptionError
 from sequences.errors import FormatError, MissingDataError
 from sequences.geometry import invert_T, rotation_angle
 from sequences.sevenscenes import SevenScenesSequence
@@ -124,3 +126,63 @@ def test_bad_split_files(tmp_path):
     (tmp_path / "TestSplit.txt").write_text("sequence7\n")
     with pytest.raises(MissingDataError, match="seq-07"):
         SevenScenesSequence(tmp_path, split="test")
+
+
+# ---- depth ------------------------------------------------------------------------------------------
+def write_depth(path, depth_mm: np.ndarray) -> None:
+    ok, buf = cv2.imencode(".png", depth_mm)
+    assert ok
+    path.write_bytes(buf.tobytes())
+
+
+def test_depth_png_becomes_metres_with_invalid_as_zero(tmp_path):
+    make_sevenscenes(tmp_path, {"seq-01": 2})
+    depth_mm = np.full((H, W), 1500, np.uint16)
+    depth_mm[0, :5] = 0  # no measurement
+    depth_mm[1, :5] = 65535  # the Kinect's other "no measurement"
+    depth_mm[2, 3] = 4321
+    write_depth(tmp_path / "seq-01" / "frame-000000.depth.png", depth_mm)
+    seq = SevenScenesSequence(tmp_path)
+    depth = seq[0].depth_m
+    assert depth.dtype == np.float32 and depth.shape == (H, W)
+    assert np.all(depth[:2, :5] == 0)
+    assert depth[2, 3] == pytest.approx(4.321) and depth[5, 5] == pytest.approx(1.5)
+    assert seq[1].depth_m is None  # no depth file beside this frame: no depth, no error
+    assert seq.info()["depth"] == "1 of 2 frames"
+    assert SevenScenesSequence(tmp_path, depth=False)[0].depth_m is None
+
+
+@pytest.mark.parametrize("content, message", [
+    (np.zeros((H, W), np.uint8), "expected a single-channel 16-bit depth image.*uint8"),
+    (np.zeros((H, W, 3), np.uint16), "expected a single-channel 16-bit depth image.*3 channel"),
+    (np.zeros((H, W + 1), np.uint16), f"depth image is {W + 1}x{H} but its colour image is {W}x{H}"),
+    (b"\x89PNG not really", "not a decodable depth image"),
+])
+def test_bad_depth_file_names_the_file(tmp_path, content, message):
+    make_sevenscenes(tmp_path, {"seq-01": 2})
+    bad = tmp_path / "seq-01" / "frame-000001.depth.png"
+    if isinstance(content, bytes):
+        bad.write_bytes(content)
+    else:
+        write_depth(bad, content)
+    seq = SevenScenesSequence(tmp_path)
+    assert seq.poses_N44.shape == (2, 4, 4)  # poses need no image decoding
+    with pytest.raises(FormatError, match=message) as exc:
+        seq[1]
+    assert str(bad) in str(exc.value)
+
+
+def test_depth_option_must_be_a_boolean(tmp_path):
+    make_sevenscenes(tmp_path, {"seq-01": 2})
+    with pytest.raises(OptionError, match="option depth: expected true or false"):
+        SevenScenesSequence(tmp_path, depth="no")
+
+
+def test_kitchen_depth_is_plausible(kitchen):
+    depth = kitchen[0].depth_m
+    assert depth.shape == (480, 640) and depth.dtype == np.float32
+    valid = depth > 0
+    # Measured on frame 0: 89 % of the pixels have a depth, 0.80-3.49 m (a kitchen seen from 1-3 m).
+    assert 0.7 < valid.mean() < 0.99
+    assert 0.3 < depth[valid].min() and depth[valid].max() < 5.0
+    assert 1.0 < np.median(depth[valid]) < 3.0
