@@ -101,7 +101,25 @@ def open_data(spec: str):
     path, _, query = str(spec).partition("?")
     if not query or Path(spec).exists():
         return open_sequence(spec)
-    return open_sequence(path, **{k: _parse_value(v) for k, v in parse_qsl(query, keep_blank_values=True)})
+    options = {k: _parse_value(v) for k, v in parse_qsl(query, keep_blank_values=True)}
+    frames = options.pop("frames", None)
+    seq = open_sequence(path, **options)
+    return seq if frames is None else _frame_range(seq, str(frames), spec)
+
+
+def _frame_range(seq: Sequence, text: str, spec: str) -> Sequence:
+    """``frames=A:B`` (any reader): frames A to B - 1 of the sequence, e.g. a training split of one recording."""
+    from sequences.splice import SplicedSequence
+
+    a, sep, b = text.partition(":")
+    try:
+        start, stop = int(a or 0), int(b) if b else len(seq)
+    except ValueError:
+        start, stop = -1, -1
+    if not sep or not 0 <= start < stop <= len(seq):
+        raise InputError(f"{spec}: option frames: expected START:STOP within the sequence's {len(seq)} frames "
+                         f"(e.g. frames=0:250), got {text!r}")
+    return SplicedSequence(seq, [range(start, stop)], name=f"{seq.name}[{start}:{stop}]")
 
 
 def open_eval_data(spec: str) -> Sequence:
