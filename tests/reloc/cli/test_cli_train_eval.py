@@ -104,3 +104,23 @@ def test_bad_input_gives_one_error_line(trained, capsys, argv, message):
     assert main([a.format(d=trained) for a in argv]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("data, method, notes", [
+    ("synthetic:colors", "cvae", ["ambiguous_fraction 0.15 is for synthetic scenes with landmarks"]),
+    ("synthetic:ceiling", "mdn", ["importance critic is the CVAE's; none for --method mdn"]),
+])
+def test_the_default_recipe_trains_on_any_data_and_method(tmp_path, capsys, data, method, notes):
+    """The cpu recipe's ceiling-only settings (views without landmarks, the CVAE's critic) are turned off, with a
+    note, where they cannot apply, instead of refusing the run."""
+    out = tmp_path / "m.pt"
+    short = tmp_path / "short.yaml"  # no critic stage of 16 000 iterations in a test
+    short.write_text("train:\n  critic_iters: 0\n  critic_pool: 0\n")
+    assert main(["train", "--preset", "cpu", "--data", data, "--method", method, "--iters", "2", "--out", str(out),
+                 "--config", str(short), "--device", "cpu", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    for note in notes:
+        assert note in printed
+    stored = yaml.safe_load((tmp_path / "m.pt.yaml").read_text())
+    assert stored["model_config"]["critic_depth"] == (3 if method == "cvae" else 0)
+    assert stored["train_config"]["ambiguous_fraction"] == (0.0 if data == "synthetic:colors" else 0.15)

@@ -26,7 +26,8 @@ RERUN_CLI = Path(sys.executable).with_name("rerun")
 
 PER_FRAME_ENTITIES = [
     "/world/gt_camera", "/world/gt_camera/image", "/world/est_camera", "/world/est_camera/frustum",
-    "/world/gt_trajectory/open", "/world/est_trajectory/open", "/world/samples", "/world/particles", "/world/hypotheses",
+    "/world/gt_trajectory/open", "/world/est_trajectory/open", "/world/samples", "/world/particles",
+    "/world/hypotheses",
     "/plots/t_err_m", "/plots/r_err_deg", "/plots/ess", "/plots/n_hypotheses", "/plots/w_ratio",
     "/plots/n_injected",
 ]
