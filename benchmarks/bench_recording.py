@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reloc.visualization.recording import FrameLog, make_recorder
+from reloc.visualization.recording import FrameLog, RecordingConfig, make_recorder
 from sequences.base import Intrinsics
 
 
@@ -47,6 +47,7 @@ def main() -> None:
     parser.add_argument("--image-px", type=int, default=128)
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--particles", type=int, default=2000)
+    parser.add_argument("--record-every", type=int, default=1, help="RecordingConfig.heavy_every")
     args = parser.parse_args()
     frames = make_frames(args.frames, px=args.image_px, n_samples=args.samples, n_particles=args.particles)
 
@@ -54,7 +55,7 @@ def main() -> None:
         path = Path(d) / "bench.rrd"
         per_frame_s = []
         t_start, cpu_start = time.perf_counter(), time.process_time()
-        rec = make_recorder(path)
+        rec = make_recorder(path, config=RecordingConfig(heavy_every=args.record_every))
         t_open = time.perf_counter() - t_start
         with rec:
             for f in frames:
@@ -75,7 +76,7 @@ def main() -> None:
     null_us = (time.perf_counter() - t0) / len(frames) * 1e6
 
     ms = np.array(per_frame_s) * 1e3
-    print(f"frames: {args.frames} x (image {args.image_px}x{args.image_px}, {args.samples} samples, "
+    print(f"heavy entities every {args.record_every} frame(s); frames: {args.frames} x (image {args.image_px}x{args.image_px}, {args.samples} samples, "
           f"{args.particles} particles, 5 hypotheses)")
     print(f"log_frame per frame: median {statistics.median(ms):.2f} ms, mean {ms.mean():.2f} ms, "
           f"p95 {np.percentile(ms, 95):.2f} ms, max {ms.max():.2f} ms")
