@@ -85,16 +85,20 @@ def checked_number(value, kind: type = float, *, lo=None, hi=None, lo_open: bool
 DEFAULT_ODOMETRY_NOISE = OdometryNoise()
 
 
+def _read_bytes(path: Path, what: str) -> np.ndarray:
+    """A file's bytes as uint8; MissingDataError / FormatError name the file and what it should hold."""
+    try:
+        return np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise MissingDataError(f"{path}: {what} file is missing") from None
+    except OSError as exc:
+        raise FormatError(path, f"cannot read {what} ({exc.strerror or exc})") from None
+
+
 def read_image_rgb(path: str | Path) -> np.ndarray:
     """Decode an image file to uint8 RGB (H, W, 3); MissingDataError / FormatError name the file."""
     path = Path(path)
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise MissingDataError(f"{path}: image file is missing") from None
-    except OSError as exc:
-        raise FormatError(path, f"cannot read image ({exc.strerror or exc})") from None
-    return decode_image_rgb(data, path)
+    return decode_image_rgb(_read_bytes(path, "image"), path)
 
 
 # PNG chunks on colour management, text and time. OpenCV ignores what they say, but libpng checks them and prints
@@ -164,12 +168,7 @@ def read_depth_png_m(path: str | Path, width: int, height: int) -> np.ndarray:
     FormatError naming the file when it is not a single-channel 16-bit image of ``width`` x ``height``.
     """
     path = Path(path)
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise MissingDataError(f"{path}: depth file is missing") from None
-    except OSError as exc:
-        raise FormatError(path, f"cannot read depth image ({exc.strerror or exc})") from None
+    data = _read_bytes(path, "depth image")
     raw = cv2.imdecode(_without_png_metadata(data), cv2.IMREAD_UNCHANGED) if data.size else None
     if raw is None:
         raise FormatError(path, "not a decodable depth image (empty, corrupt or unsupported encoding)")
