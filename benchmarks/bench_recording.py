@@ -76,7 +76,8 @@ def main() -> None:
     null_us = (time.perf_counter() - t0) / len(frames) * 1e6
 
     ms = np.array(per_frame_s) * 1e3
-    print(f"heavy entities every {args.record_every} frame(s); frames: {args.frames} x (image {args.image_px}x{args.image_px}, {args.samples} samples, "
+    print(f"heavy entities every {args.record_every} frame(s)")
+    print(f"frames: {args.frames} x (image {args.image_px}x{args.image_px}, {args.samples} samples, "
           f"{args.particles} particles, 5 hypotheses)")
     print(f"log_frame per frame: median {statistics.median(ms):.2f} ms, mean {ms.mean():.2f} ms, "
           f"p95 {np.percentile(ms, 95):.2f} ms, max {ms.max():.2f} ms")
