@@ -266,7 +266,7 @@ class _BlockedTrack:
             self._open.append([])
 
     def strips(self) -> list[np.ndarray]:
-        """The open block's strips (a strip needs two points to draw; a lone point is kept for the next)."""
+        """The open block's strips (a one-point strip draws nothing until its next point)."""
         return [np.stack(s) for s in self._open if s]
 
 
