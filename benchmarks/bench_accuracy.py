@@ -39,7 +39,7 @@ from pathlib import Path
 
 import torch
 
-from reloc.config import load_recipe, load_yaml, recipe_names, to_dict
+from reloc.config import load_recipe, load_yaml, recipe_names, to_dict, without_critic
 from reloc.data import open_eval_data
 from reloc.device import resolve_device
 from reloc.evaluation.evaluate import evaluate
@@ -66,11 +66,10 @@ def row_configs(variant: str, model_cfg, train_cfg, sample_cfg):
     """(class name, ModelConfig, TrainConfig, importance factor) of one method row of ``VARIANTS``."""
     method, overrides = VARIANTS[variant]
     m_cfg = dataclasses.replace(model_cfg, **overrides)
-    has_critic = method == "cvae" and m_cfg.critic_depth > 0
-    if method != "cvae":
-        m_cfg = dataclasses.replace(m_cfg, critic_depth=0)  # the baselines have no critic to build
-    t_cfg = train_cfg if has_critic else dataclasses.replace(train_cfg, critic_iters=0)
-    return method, m_cfg, t_cfg, sample_cfg.importance_factor if has_critic else 1
+    if method == "cvae" and m_cfg.critic_depth > 0:
+        return method, m_cfg, train_cfg, sample_cfg.importance_factor
+    m_cfg, t_cfg, s_cfg = without_critic(m_cfg, train_cfg, sample_cfg)  # the baselines have no critic to build
+    return method, m_cfg, t_cfg, s_cfg.importance_factor
 
 
 

@@ -326,6 +326,14 @@ def apply_overrides(data: dict, model: ModelConfig, train: TrainConfig, sample: 
 
 # --- dict / YAML round trip -------------------------------------------------------------------------------
 
+def without_critic(model: ModelConfig, train: TrainConfig, sample: SampleConfig
+                   ) -> tuple[ModelConfig, TrainConfig, SampleConfig]:
+    """The three configs with the importance critic off: no critic, no critic stage, plain prior sampling (for a
+    method that has none, or the paper's CVAE as written)."""
+    return (dataclasses.replace(model, critic_depth=0), dataclasses.replace(train, critic_iters=0),
+            dataclasses.replace(sample, importance_factor=1))
+
+
 def to_dict(cfg) -> dict:
     return dataclasses.asdict(cfg)
 

@@ -40,6 +40,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def fit_recipe(name: str, model_cfg, train_cfg, sample_cfg, data: list[str], method: str):
     """The recipe's settings that do not apply to this data or method, turned off with a note (a ``--config``
     given on top may still set them, and is then refused where they cannot apply)."""
+    from reloc.config import without_critic
     from reloc.data import is_synthetic, open_scene
 
     if train_cfg.ambiguous_fraction > 0:
@@ -50,9 +51,7 @@ def fit_recipe(name: str, model_cfg, train_cfg, sample_cfg, data: list[str], met
             train_cfg = replace(train_cfg, ambiguous_fraction=0.0)
     if method != "cvae" and (model_cfg.critic_depth or train_cfg.critic_iters):
         print(f"recipe: {name}'s importance critic is the CVAE's; none for --method {method}")
-        model_cfg = replace(model_cfg, critic_depth=0)
-        train_cfg = replace(train_cfg, critic_iters=0)
-        sample_cfg = replace(sample_cfg, importance_factor=1)
+        model_cfg, train_cfg, sample_cfg = without_critic(model_cfg, train_cfg, sample_cfg)
     return model_cfg, train_cfg, sample_cfg
 
 
