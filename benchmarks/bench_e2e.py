@@ -78,12 +78,14 @@ def main() -> None:
     times: dict[str, list[float]] = {k: [] for k in variants}
     sizes: dict[str, float] = {}
     converged = set()
-    warm, _ = open_sample_source(args.checkpoint, n=cfg.n_samples, seed=0, device="cpu", precision=args.precision)
+    warm, model = open_sample_source(args.checkpoint, n=cfg.n_samples, seed=0, device="cpu",
+                                     precision=args.precision)
     localize(seq, warm, cfg, progress=False, max_frames=10)  # compiles the filter's kernels; not timed
     for _ in range(args.rounds):
         for label, rcfg in variants.items():
+            # A fresh source per run (same seed, same samples) on the model loaded once.
             samples, _ = open_sample_source(args.checkpoint, n=cfg.n_samples, seed=0, device="cpu",
-                                            precision=args.precision)
+                                            precision=args.precision, model=model)
             with tempfile.TemporaryDirectory() as tmp:
                 rrd = Path(tmp) / "run.rrd" if rcfg is not None else None
                 t0 = time.perf_counter()

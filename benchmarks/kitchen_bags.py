@@ -67,15 +67,16 @@ def main() -> int:
     report = {"data": args.data, "splice": [f"{r.start}:{r.stop}" for r in args.splice], "samples": args.samples,
               "cpu": cpu_model(), "runs": []}
     for model_name, ckpt in runs.items():
+        model, origin = None, provenance(checkpoint=ckpt)  # the checkpoint loaded and hashed once per model
         for bag_name, bag_path in bags.items():
             bag = open_sequence(bag_path)
             cfg = LocalizeConfig(n_samples=args.samples, seed=args.seed)
-            samples, _ = open_sample_source(ckpt, n=args.samples, seed=args.seed, device="cpu")
+            samples, model = open_sample_source(ckpt, n=args.samples, seed=args.seed, device="cpu", model=model)
             t0 = time.perf_counter()
             result = localize(bag, samples, cfg, progress=False)
             m = result.metrics
             row = {"model": model_name, "checkpoint": ckpt, "bag": str(bag_path), "frames": len(bag),
-                   "seconds": time.perf_counter() - t0, "checkpoint_provenance": provenance(checkpoint=ckpt),
+                   "seconds": time.perf_counter() - t0, "checkpoint_provenance": origin,
                    **{k: m.get(k) for k in KEYS}}
             report["runs"].append(row)
             print(f"{model_name:<10} {bag_name:<18} converged {m['converged_frame']}, ATE {m['ate_rmse_m']:.3f} m "
