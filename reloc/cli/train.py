@@ -37,26 +37,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def fit_recipe(name: str, model_cfg, train_cfg, sample_cfg, data: list[str], method: str):
-    """The recipe's settings that do not apply to this data or method, turned off with a note (a ``--config``
-    given on top may still set them, and is then refused where they cannot apply)."""
-    from reloc.config import without_critic
-    from reloc.data import is_synthetic, open_scene
-
-    if train_cfg.ambiguous_fraction > 0:
-        landmarks = len(data) == 1 and is_synthetic(data[0]) and hasattr(open_scene(data[0]), "landmark_fraction")
-        if not landmarks:
-            print(f"recipe: {name}'s ambiguous_fraction {train_cfg.ambiguous_fraction:g} is for synthetic scenes with "
-                  f"landmarks; 0 for {', '.join(data)}")
-            train_cfg = replace(train_cfg, ambiguous_fraction=0.0)
-    if method != "cvae" and (model_cfg.critic_depth or train_cfg.critic_iters):
-        print(f"recipe: {name}'s importance critic is the CVAE's; none for --method {method}")
-        model_cfg, train_cfg, sample_cfg = without_critic(model_cfg, train_cfg, sample_cfg)
-    return model_cfg, train_cfg, sample_cfg
-
-
 def run(args) -> int:
-    from reloc.config import default_recipe, load_recipe, load_yaml
+    from reloc.config import default_recipe, fit_recipe, load_recipe, load_yaml
     from reloc.device import resolve_device
     from reloc.errors import InputError
     from reloc.models.checkpoint import yaml_path
@@ -79,8 +61,10 @@ def run(args) -> int:
             name, why = default_recipe(resolve_device(args.device))
             print(f"recipe: {name} ({why}; choose another with --preset)")
         recipe = load_recipe(name)
-        model_cfg, train_cfg, sample_cfg = fit_recipe(name, recipe.model, recipe.train, recipe.sample, args.data,
-                                                      args.method or "cvae")
+        model_cfg, train_cfg, sample_cfg, notes = fit_recipe(name, recipe.model, recipe.train, recipe.sample,
+                                                             args.data, args.method or "cvae")
+        for note in notes:
+            print(f"recipe: {note}")
         if args.config:
             model_cfg, train_cfg, sample_cfg = load_yaml(args.config, model_cfg, train_cfg, sample_cfg)
         if args.seed is not None:

@@ -7,9 +7,10 @@ import torch
 import yaml
 
 from reloc.cli import main
-from reloc.config import default_recipe, load_recipe, recipe_names
+from reloc.config import default_recipe, fit_recipe, load_recipe, recipe_names
 from reloc.errors import CheckpointError, InputError
 from reloc.models.checkpoint import load_checkpoint, read_checkpoint
+from tests.sequences._helpers import KITCHEN, require
 
 # The cpu recipe, shrunk to a few seconds: every field the test does not name keeps the recipe's value.
 TINY_CPU = {"model": {"base_width": 8, "image_size": 32, "resize_size": 32, "feature_dim": 16},
@@ -37,6 +38,18 @@ def test_the_cpu_recipe_is_the_ceiling_recipe_with_its_sampling():
     assert cpu.model.critic_depth == 3 and cpu.model.encoder_input == "pose+image"
     assert paper.model.image_size == 224 and paper.model.pooling == "avg" and paper.sample.importance_factor == 1
     assert (demo.model, demo.train, demo.sample) == (cpu.model, cpu.train, cpu.sample)
+
+
+def test_fitting_the_cpu_recipe_turns_off_only_what_cannot_apply():
+    cpu = load_recipe("cpu")
+    same = fit_recipe("cpu", cpu.model, cpu.train, cpu.sample, ["synthetic:ceiling"], "cvae")
+    assert same == (cpu.model, cpu.train, cpu.sample, [])
+    kitchen = f"{require(KITCHEN)}?split=train"
+    model, train, sample, notes = fit_recipe("cpu", cpu.model, cpu.train, cpu.sample, [kitchen], "cvae")
+    assert train.ambiguous_fraction == 0 and model.critic_depth == 3 and sample == cpu.sample
+    assert notes == [f"cpu's ambiguous_fraction 0.15 is for synthetic scenes with landmarks; 0 for {kitchen}"]
+    model, train, sample, notes = fit_recipe("cpu", cpu.model, cpu.train, cpu.sample, [kitchen], "wta")
+    assert (model.critic_depth, train.critic_iters, sample.importance_factor) == (0, 0, 1) and len(notes) == 2
 
 
 def test_the_default_recipe_fits_the_device():
