@@ -1,8 +1,8 @@
 """Recall of the CVAE against the paper's baselines (apr, mdn, wta) at one training budget: a Table I of our own.
 
     .venv/bin/python benchmarks/bench_accuracy.py --out runs/accuracy [--minutes 25 | --iters 5000]
-        [--preset cpu] [--config overrides.yaml] [--scenes ceiling colors]
-        [--methods apr mdn wta cvae-paper cvae] [--seed 0]
+        [--preset cpu] [--config overrides.yaml] [--scenes ceiling colors kitchen]
+        [--methods apr mdn wta cvae-paper cvae] [--seed 0] [--kitchen ../shared/data/7scenes/redkitchen]
 
 Methods (``VARIANTS``): ``apr``, ``mdn`` (a Gaussian tangent-space mixture after BMDN; not Bingham) and ``wta``
 on the recipe's backbone; ``cvae-paper``, the paper's CVAE as written (q(z | y), world-frame head, no critic,
@@ -15,11 +15,18 @@ config, batch size, seed) for the same number of iterations: ``--iters``, or wit
 slowest pair does in that many minutes (each pair's seconds per iteration are measured first by two short
 runs, 10 and 40 iterations, so that start-up is not counted). On a shared machine the calibration is at the
 mercy of other processes (one such run gave 669 iterations where 2500 fit): prefer ``--iters``. Validation
-during training is off (the budget goes to training). Each model is then evaluated with
-``reloc.evaluation.evaluate.evaluate`` on the scene's held-out views (``synthetic:NAME?n=200&seed=1000``: poses the
-training stream never draws as such, each with its true modes) with 1000 samples per view, fp32: recall at
-0.1 m/10 deg, 0.2 m/15 deg, 0.3 m/20 deg with gamma = 0.05 on the ceiling (the paper's value for its ceiling
-scene) and 0.1 on colors, and mode coverage and precision.
+during training is off (the budget goes to training), and the recipe's settings that do not apply to a scene are
+turned off as ``reloc train`` does (``reloc.config.fit_recipe``: no landmark views off the ceiling). Each model is
+then evaluated with ``reloc.evaluation.evaluate.evaluate`` on the scene's held-out views with 1000 samples per
+view, fp32: recall at 0.1 m/10 deg, 0.2 m/15 deg, 0.3 m/20 deg with gamma = 0.05 on the ceiling (the paper's
+value for its ceiling scene) and 0.1 elsewhere, median errors of the point estimate, and mode coverage and
+precision where true modes exist. Scenes: ``ceiling`` and ``colors`` train on the synthetic stream and are
+evaluated on ``synthetic:NAME?n=200&seed=1000`` (poses the training stream never draws as such, each with its
+true modes); ``kitchen`` trains on 7-Scenes redkitchen's training split (seq-01) and is evaluated on its test
+split (seq-02), from ``--kitchen``. A real scene wants its own budget and image size, so run it on its own:
+
+    .venv/bin/python benchmarks/bench_accuracy.py --out runs/acc_kitchen --iters 3000 --scenes kitchen \
+        --config docs/experiments/baselines-full/kitchen.yaml
 
 Writes ``OUT/SCENE-METHOD.pt`` (checkpoints; a rerun with the same budget reuses them, anything else needs
 ``--overwrite``) and ``OUT/accuracy.json`` (updated after every pair), and prints the table. The machine is
@@ -39,7 +46,7 @@ from pathlib import Path
 
 import torch
 
-from reloc.config import load_recipe, load_yaml, recipe_names, to_dict, without_critic
+from reloc.config import fit_recipe, load_recipe, load_yaml, recipe_names, to_dict, without_critic
 from reloc.data import open_eval_data
 from reloc.device import resolve_device
 from reloc.evaluation.evaluate import evaluate
@@ -49,7 +56,7 @@ from reloc.outputs import cpu_model
 from reloc.training.train import train
 from sequences.atomic import atomic_output
 
-GAMMA = {"ceiling": 0.05, "colors": 0.1}
+GAMMA = {"ceiling": 0.05, "colors": 0.1, "kitchen": 0.1}  # the paper's gamma for its ceiling scene; 0.1 elsewhere
 # Method rows: (model class in reloc.models.METHODS, ModelConfig overrides). The paper's CVAE as written drops
 # this project's deviations (image-conditioned encoder, camera-frame head, critic).
 VARIANTS = {
@@ -58,8 +65,15 @@ VARIANTS = {
     "wta": ("wta", {}),
     "cvae-paper": ("cvae", {"encoder_input": "pose", "translation_head": "world", "critic_depth": 0}),
     "cvae": ("cvae", {}),
-}  # the paper's gamma for its ceiling scene; 0.1 elsewhere
+}
 CALIBRATION_ITERS = (10, 40)
+
+
+def scene_specs(scene: str, eval_n: int, kitchen: Path) -> tuple[str, str]:
+    """(training spec, held-out spec) of one scene."""
+    if scene == "kitchen":
+        return f"{kitchen}?split=train", f"{kitchen}?split=test"
+    return f"synthetic:{scene}", f"synthetic:{scene}?n={eval_n}&seed=1000"
 
 
 def row_configs(variant: str, model_cfg, train_cfg, sample_cfg):
@@ -136,6 +150,8 @@ def main() -> int:
     parser.add_argument("--preset", choices=recipe_names(), default="cpu")
     parser.add_argument("--config", type=Path, help="YAML with 'model:' / 'train:' overrides on the preset")
     parser.add_argument("--scenes", nargs="+", default=["ceiling", "colors"], choices=sorted(GAMMA))
+    parser.add_argument("--kitchen", type=Path, default=Path("../shared/data/7scenes/redkitchen"),
+                        help="7-Scenes redkitchen folder (seq-01 trains, seq-02 tests) for --scenes kitchen")
     parser.add_argument("--methods", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--eval-n", type=int, default=200, help="held-out views per scene")
     parser.add_argument("--samples", type=int, default=1000, help="posterior samples per view")
@@ -147,28 +163,39 @@ def main() -> int:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     recipe = load_recipe(args.preset)
-    model_cfg, train_cfg, sample_cfg = recipe.model, recipe.train, recipe.sample
-    if args.config:
-        model_cfg, train_cfg, sample_cfg = load_yaml(args.config, model_cfg, train_cfg, sample_cfg)
-    train_cfg = dataclasses.replace(train_cfg, seed=args.seed, val_every=0)
+    specs = {s: scene_specs(s, args.eval_n, args.kitchen) for s in args.scenes}
+
+    def scene_configs(scene: str):
+        """The preset fitted to the scene as ``reloc train`` fits it, then ``--config``, seed, no validation."""
+        m_cfg, t_cfg, s_cfg, notes = fit_recipe(args.preset, recipe.model, recipe.train, recipe.sample,
+                                                [specs[scene][0]], "cvae")  # row_configs handles the critic
+        for note in notes:
+            print(f"{scene}: recipe: {note}", flush=True)
+        if args.config:
+            m_cfg, t_cfg, s_cfg = load_yaml(args.config, m_cfg, t_cfg, s_cfg)
+        return m_cfg, dataclasses.replace(t_cfg, seed=args.seed, val_every=0), s_cfg
+
+    configs = {s: scene_configs(s) for s in args.scenes}
     args.out.mkdir(parents=True, exist_ok=True)
-    specs = {s: f"synthetic:{s}" for s in args.scenes}
 
     calibration = {}
     iters = args.iters
     if iters is None:
         for s in args.scenes:
             for m in args.methods:
-                method, m_cfg, t_cfg, _ = row_configs(m, model_cfg, train_cfg, sample_cfg)
+                method, m_cfg, t_cfg, _ = row_configs(m, *configs[s])
                 t_cfg = dataclasses.replace(t_cfg, critic_iters=0)  # calibrate the main stage only
-                calibration[f"{s}-{m}"] = sec = seconds_per_iter(specs[s], method, m_cfg, t_cfg, args.device)
+                calibration[f"{s}-{m}"] = sec = seconds_per_iter(specs[s][0], method, m_cfg, t_cfg, args.device)
                 print(f"calibration {s:<8} {m:<5} {sec * 1e3:8.1f} ms/iter", flush=True)
         iters = max(1, int(args.minutes * 60 / max(calibration.values())))
-    train_cfg = dataclasses.replace(train_cfg, iters=iters)
+    configs = {s: (m_cfg, dataclasses.replace(t_cfg, iters=iters), s_cfg) for s, (m_cfg, t_cfg, s_cfg)
+               in configs.items()}
+    model_cfg, train_cfg, _ = configs[args.scenes[0]]
 
     print(f"budget: {iters} iterations of batch {train_cfg.batch_size}, preset {args.preset}, "
           f"load average {os.getloadavg()[0]:.2f}", flush=True)
 
+    # "model" / "train": the first scene's configs (each row stores its own, as fitted to its scene)
     report = {"config": {"preset": args.preset, "overrides": str(args.config) if args.config else None,
                          "model": to_dict(model_cfg), "train": to_dict(train_cfg), "iters": iters,
                          "minutes": args.minutes, "eval_n": args.eval_n, "samples": args.samples,
@@ -179,22 +206,26 @@ def main() -> int:
                          "cpu_model": cpu_model()},
               "results": []}
     for s in args.scenes:
-        frames = list(open_eval_data(f"{specs[s]}?n={args.eval_n}"))
+        train_spec, eval_spec = specs[s]
+        frames = list(open_eval_data(eval_spec))
         for m in args.methods:
-            method, m_cfg, t_cfg, factor = row_configs(m, model_cfg, train_cfg, sample_cfg)
+            method, m_cfg, t_cfg, factor = row_configs(m, *configs[s])
             ckpt = args.out / f"{s}-{m}.pt"
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             reuse = not args.overwrite and reusable(ckpt, method, m_cfg, t_cfg)
             if reuse:
-                model, train_s = load_checkpoint(ckpt, resolve_device(args.device)), None
+                model, train_s, cpu_s = load_checkpoint(ckpt, resolve_device(args.device)), None, None
             else:
-                model = train([specs[s]], ckpt, m_cfg, t_cfg, method=method, device=args.device,
+                model = train([train_spec], ckpt, m_cfg, t_cfg, method=method, device=args.device,
                               overwrite=args.overwrite, progress=not args.no_progress).model
-                train_s = time.perf_counter() - start
+                train_s, cpu_s = time.perf_counter() - start, time.process_time() - cpu_start
             result = evaluate(model, frames, n=args.samples, gamma=GAMMA[s], seed=args.seed,
                               progress=not args.no_progress, total=len(frames), importance_factor=factor)
+            # train_cpu_seconds: CPU time of this process over all its threads, which a pause does not count
             row = {"scene": s, "method": m, "checkpoint": str(ckpt), "reused": reuse, "train_seconds": train_s,
-                   "importance_factor": factor, "load_average": os.getloadavg()[0], "eval": result.to_dict()}
+                   "train_cpu_seconds": cpu_s, "eval_spec": eval_spec, "model": to_dict(m_cfg),
+                   "train": to_dict(t_cfg), "importance_factor": factor, "load_average": os.getloadavg()[0],
+                   "eval": result.to_dict()}
             report["results"].append(row)
             loose = threshold_key(*THRESHOLDS[-1])
             print(f"{s:<8} {m:<5} {'reused' if reuse else f'trained {train_s:.0f} s'}: recall "
