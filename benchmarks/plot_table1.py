@@ -137,7 +137,7 @@ def recall_figure(rows: list[dict]):
         here = {m: g for (s, m), g in groups.items() if s == scene}
         scene_rows = [r for g in here.values() for r in g]
         # Name a line's own gamma or iterations only where the scene's lines differ in them.
-        mixed = {f: len({r[f] for r in scene_rows}) > 1 for f in ("gamma", "iters")}
+        mixed = {f: len({r[f] for r in scene_rows} - {None}) > 1 for f in ("gamma", "iters")}  # None: not known
         for i, (method, group) in enumerate(here.items()):
             recall_KT = np.array([r["recall"] for r in group])
             mean = recall_KT.mean(0)
@@ -156,7 +156,7 @@ def recall_figure(rows: list[dict]):
         ax.set_xlabel("threshold")
         ax.set_ylabel("recall")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper left")
+        ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     return fig
 
