@@ -16,7 +16,7 @@ slowest pair does in that many minutes (each pair's seconds per iteration are me
 runs, 10 and 40 iterations, so that start-up is not counted). On a shared machine the calibration is at the
 mercy of other processes (one such run gave 669 iterations where 2500 fit): prefer ``--iters``. Validation
 during training is off (the budget goes to training), and the recipe's settings that do not apply to a scene are
-turned off as ``reloc train`` does (``reloc.config.fit_recipe``: no landmark views off the ceiling). Each model is
+turned off as ``reloc train`` does (``reloc.data.fit_recipe``: no landmark views off the ceiling). Each model is
 then evaluated with ``reloc.evaluation.evaluate.evaluate`` on the scene's held-out views with 1000 samples per
 view, fp32: recall at 0.1 m/10 deg, 0.2 m/15 deg, 0.3 m/20 deg with gamma = 0.05 on the ceiling (the paper's
 value for its ceiling scene) and 0.1 elsewhere, median errors of the point estimate, and mode coverage and
@@ -46,8 +46,8 @@ from pathlib import Path
 
 import torch
 
-from reloc.config import fit_recipe, load_recipe, load_yaml, recipe_names, to_dict, without_critic
-from reloc.data import open_eval_data
+from reloc.config import load_recipe, load_yaml, recipe_names, to_dict, without_critic
+from reloc.data import fit_recipe, open_eval_data
 from reloc.device import resolve_device
 from reloc.evaluation.evaluate import evaluate
 from reloc.evaluation.metrics import THRESHOLDS, threshold_key

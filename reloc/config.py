@@ -324,25 +324,6 @@ def apply_overrides(data: dict, model: ModelConfig, train: TrainConfig, sample: 
     return model, train, sample
 
 
-def fit_recipe(name: str, model: ModelConfig, train: TrainConfig, sample: SampleConfig, data: list[str],
-               method: str) -> tuple[ModelConfig, TrainConfig, SampleConfig, list[str]]:
-    """The recipe's settings that do not apply to this data or method, turned off, with one note for each (a
-    ``--config`` given on top may still set them, and is then refused where they cannot apply)."""
-    from reloc.data import is_synthetic, open_scene  # reloc.data imports this module
-
-    notes = []
-    if train.ambiguous_fraction > 0:
-        landmarks = len(data) == 1 and is_synthetic(data[0]) and hasattr(open_scene(data[0]), "landmark_fraction")
-        if not landmarks:
-            notes.append(f"{name}'s ambiguous_fraction {train.ambiguous_fraction:g} is for synthetic scenes with "
-                         f"landmarks; 0 for {', '.join(data)}")
-            train = dataclasses.replace(train, ambiguous_fraction=0.0)
-    if method != "cvae" and (model.critic_depth or train.critic_iters):
-        notes.append(f"{name}'s importance critic is the CVAE's; none for --method {method}")
-        model, train, sample = without_critic(model, train, sample)
-    return model, train, sample, notes
-
-
 # --- dict / YAML round trip -------------------------------------------------------------------------------
 
 def without_critic(model: ModelConfig, train: TrainConfig, sample: SampleConfig

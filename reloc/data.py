@@ -15,6 +15,7 @@ of ``image_size`` is cropped (randomly in training when augmentation asks for it
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from urllib.parse import parse_qsl
 
@@ -22,7 +23,7 @@ import cv2
 import numpy as np
 import torch
 
-from reloc.config import ModelConfig
+from reloc.config import ModelConfig, SampleConfig, TrainConfig, without_critic
 from reloc.errors import InputError
 from sequences.base import Sequence
 
@@ -132,6 +133,23 @@ def open_eval_data(spec: str) -> Sequence:
     if len(seq) == 0:
         raise InputError(f"{spec}: the dataset has no frames")
     return seq
+
+
+def fit_recipe(name: str, model: ModelConfig, train: TrainConfig, sample: SampleConfig, data: list[str],
+               method: str) -> tuple[ModelConfig, TrainConfig, SampleConfig, list[str]]:
+    """The recipe's settings that do not apply to this data or method, turned off, with one note for each (a
+    ``--config`` given on top may still set them, and is then refused where they cannot apply)."""
+    notes = []
+    if train.ambiguous_fraction > 0:
+        landmarks = len(data) == 1 and is_synthetic(data[0]) and hasattr(open_scene(data[0]), "landmark_fraction")
+        if not landmarks:
+            notes.append(f"{name}'s ambiguous_fraction {train.ambiguous_fraction:g} is for synthetic scenes with "
+                         f"landmarks; 0 for {', '.join(data)}")
+            train = replace(train, ambiguous_fraction=0.0)
+    if method != "cvae" and (model.critic_depth or train.critic_iters):
+        notes.append(f"{name}'s importance critic is the CVAE's; none for --method {method}")
+        model, train, sample = without_critic(model, train, sample)
+    return model, train, sample, notes
 
 
 # --- images ------------------------------------------------------------------------------------------------

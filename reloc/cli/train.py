@@ -38,7 +38,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from reloc.config import default_recipe, fit_recipe, load_recipe, load_yaml
+    from reloc.config import default_recipe, load_recipe, load_yaml
+    from reloc.data import fit_recipe
     from reloc.device import resolve_device
     from reloc.errors import InputError
     from reloc.models.checkpoint import yaml_path

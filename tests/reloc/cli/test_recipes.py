@@ -7,7 +7,8 @@ import torch
 import yaml
 
 from reloc.cli import main
-from reloc.config import default_recipe, fit_recipe, load_recipe, recipe_names
+from reloc.config import default_recipe, load_recipe, recipe_names
+from reloc.data import fit_recipe
 from reloc.errors import CheckpointError, InputError
 from reloc.models.checkpoint import load_checkpoint, read_checkpoint
 from tests.sequences._helpers import KITCHEN, require
