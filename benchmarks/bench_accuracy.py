@@ -161,6 +161,8 @@ def main() -> int:
     parser.add_argument("--overwrite", action="store_true", help="retrain runs whose checkpoints differ")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args()
+    if "kitchen" in args.scenes and not (args.kitchen / "seq-01").is_dir():
+        parser.error(f"--kitchen {args.kitchen}: no seq-01 folder there (expected 7-Scenes redkitchen)")
     torch.set_num_threads(args.threads)
     recipe = load_recipe(args.preset)
     specs = {s: scene_specs(s, args.eval_n, args.kitchen) for s in args.scenes}
