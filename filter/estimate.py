@@ -47,6 +47,17 @@ class Hypothesis:
         """Standard deviation along the most uncertain direction (sqrt of the largest eigenvalue)."""
         return float(math.sqrt(max(np.linalg.eigvalsh(self.cov_t_33)[-1], 0.0)))
 
+    def covariance_6x6(self) -> np.ndarray:
+        """Pose covariance in ROS's order (x, y, z, roll, pitch, yaw; m^2 and rad^2), as AMCL publishes it.
+
+        The translation block is the particles' weighted covariance; the rotation block is isotropic, from
+        ``rot_std_deg`` (the clustering keeps one RMS angle, not a 3x3 rotation covariance); no cross terms.
+        """
+        cov = np.zeros((6, 6))
+        cov[:3, :3] = self.cov_t_33
+        cov[3:, 3:] = np.eye(3) * math.radians(self.rot_std_deg) ** 2 / 3.0  # RMS angle split over three axes
+        return cov
+
 
 def rotation_groups(R_N33: np.ndarray, w_N: np.ndarray, rot_split_deg: float, max_groups: int = 8) -> np.ndarray:
     """Leader clustering of rotations: group (N,) of every particle (compiled; see rotation_groups_numpy)."""

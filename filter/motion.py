@@ -35,11 +35,22 @@ class MotionNoise:
     floor_rot_deg: float = 0.5
     no_odometry_trans_m: float = 0.05  # sigmas used when there is no odometry at all (T_prev_cur None)
     no_odometry_rot_deg: float = 3.0
+    # Without odometry for a known time dt (a gap in a recording), a random walk whose spread grows with the
+    # time elapsed, as a robot that kept moving unseen: sigma = rate * sqrt(dt), never below the per-frame
+    # sigmas above. sqrt(dt) makes the spread after a gap independent of how many frames fell into it.
+    no_odometry_trans_m_per_sqrt_s: float = 0.2
+    no_odometry_rot_deg_per_sqrt_s: float = 12.0
 
-    def sigmas(self, T_prev_cur: np.ndarray | None) -> tuple[float, float]:
-        """(sigma_trans in m, sigma_rot in rad) for one increment, floors included."""
+    def sigmas(self, T_prev_cur: np.ndarray | None, dt_s: float | None = None) -> tuple[float, float]:
+        """(sigma_trans in m, sigma_rot in rad) for one increment, floors included.
+
+        ``T_prev_cur`` None: no odometry; ``dt_s`` (seconds since the previous frame) grows the spread with
+        the time elapsed (see the fields); without it the per-frame sigmas.
+        """
         if T_prev_cur is None:
-            return self.no_odometry_trans_m, math.radians(self.no_odometry_rot_deg)
+            root = math.sqrt(max(dt_s, 0.0)) if dt_s is not None else 0.0
+            return (max(self.no_odometry_trans_m, self.no_odometry_trans_m_per_sqrt_s * root),
+                    math.radians(max(self.no_odometry_rot_deg, self.no_odometry_rot_deg_per_sqrt_s * root)))
         d = float(np.linalg.norm(T_prev_cur[:3, 3]))
         theta = float(rotation_angle(T_prev_cur[:3, :3]))
         sigma_rot = self.alpha1 * theta + self.alpha2 * d
@@ -49,17 +60,18 @@ class MotionNoise:
 
 
 def _tangent_noise(N: int, T_prev_cur: np.ndarray | None, noise: MotionNoise,
-                   rng: np.random.Generator) -> np.ndarray:
+                   rng: np.random.Generator, dt_s: float | None = None) -> np.ndarray:
     """(6, N) perturbations [rho, phi], one particle per column, scaled by the increment's sigmas."""
-    sigma_trans, sigma_rot = noise.sigmas(T_prev_cur)
+    sigma_trans, sigma_rot = noise.sigmas(T_prev_cur, dt_s)
     return tangent_noise(rng, N, sigma_trans, sigma_rot)  # compiled; rng.standard_normal((6, N)), scaled
 
 
 def predict(R_N33: np.ndarray, t_N3: np.ndarray, T_prev_cur: np.ndarray | None, noise: MotionNoise,
-            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """New (R, t) of every particle after one increment (None: no odometry, pure diffusion)."""
+            rng: np.random.Generator, dt_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """New (R, t) of every particle after one increment (None: no odometry, pure diffusion, grown with
+    ``dt_s`` when given: ``MotionNoise.sigmas``)."""
     N = len(R_N33)
-    xi = _tangent_noise(N, T_prev_cur, noise, rng)
+    xi = _tangent_noise(N, T_prev_cur, noise, rng, dt_s)
     if T_prev_cur is None:
         R_inc, t_inc = np.eye(3), np.zeros(3)
     else:

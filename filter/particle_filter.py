@@ -351,10 +351,12 @@ class ParticleFilter:
         self._last_estimate = best.T_world_cam
         return best
 
-    def step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R=None, proposal_t=None) -> StepResult:
+    def step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R=None, proposal_t=None, *,
+             dt_s: float | None = None) -> StepResult:
         """One filter update for one frame; see the module docstring for the order of operations.
 
-        ``T_prev_cur``: odometry increment (T_world_cur = T_world_prev @ T_prev_cur) or None (diffusion only).
+        ``T_prev_cur``: odometry increment (T_world_cur = T_world_prev @ T_prev_cur) or None (diffusion only;
+        ``dt_s``, the seconds since the previous frame, grows that diffusion with the time elapsed).
         ``meas_*``: this frame's pose samples (camera-to-world) that weight the particles.
         ``proposal_*``: samples to inject from (None: no injection this step).
         Sample rows holding NaN or inf are dropped (``n_samples_used`` says how many remained); with none left
@@ -362,7 +364,7 @@ class ParticleFilter:
         matrices that are not rotations raise FilterError.
         """
         with _blas_limit(self.config.blas_threads):
-            return self._step(T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t)
+            return self._step(T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, dt_s)
 
     def _weigh(self, R, t, mR, mt):
         c = self.config
@@ -373,7 +375,7 @@ class ParticleFilter:
                               mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
                               mode_min_fraction=c.mode_min_fraction)
 
-    def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t) -> StepResult:
+    def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, dt_s) -> StepResult:
         c = self.config
         ps = self._require()
         clock = time.perf_counter
@@ -391,7 +393,9 @@ class ParticleFilter:
         N = len(ps)
         t1 = clock()
 
-        R, t = predict(ps.R_N33, ps.t_N3, T, c.motion, self.rng)
+        if dt_s is not None and not (np.isfinite(dt_s) and dt_s >= 0):
+            raise FilterError(f"step: dt_s: expected seconds >= 0 or None, got {dt_s!r}")
+        R, t = predict(ps.R_N33, ps.t_N3, T, c.motion, self.rng, dt_s)
         t2 = clock()
         log_w = ps.log_w_N
         mean_lik = None

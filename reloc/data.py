@@ -89,20 +89,27 @@ def open_scene(spec: str):
     return make_spec_scene(spec, name, overrides)
 
 
-def open_data(spec: str):
+def open_data(spec: str, **options):
     """A data spec -> a synthetic scene or a ``sequences.base.Sequence``.
 
     A path may carry reader options after ``?`` (``data/7scenes/redkitchen?split=train``) when no file of
-    that literal name exists.
+    that literal name exists; ``options`` add to them (``reloc info -o KEY=VALUE``; one given both ways is an
+    error).
     """
     if is_synthetic(spec):
+        if options:
+            raise InputError(f"{spec}: a synthetic scene takes its options in the spec (synthetic:NAME?key=value)")
         return open_scene(spec)
     from sequences.factory import open_sequence  # imported lazily: the readers live in another package
 
     path, _, query = str(spec).partition("?")
     if not query or Path(spec).exists():
-        return open_sequence(spec)
-    options = {k: _parse_value(v) for k, v in parse_qsl(query, keep_blank_values=True)}
+        return open_sequence(spec, **options)
+    in_spec = {k: _parse_value(v) for k, v in parse_qsl(query, keep_blank_values=True)}
+    twice = sorted(set(in_spec) & set(options))
+    if twice:
+        raise InputError(f"{spec}: option {', '.join(twice)} given twice (in the spec and as a flag)")
+    options = {**in_spec, **options}
     frames = options.pop("frames", None)
     seq = open_sequence(path, **options)
     return seq if frames is None else _frame_range(seq, str(frames), spec)
@@ -123,8 +130,24 @@ def _frame_range(seq: Sequence, text: str, spec: str) -> Sequence:
     return SplicedSequence(seq, [range(start, stop)], name=f"{seq.name}[{start}:{stop}]")
 
 
-def open_eval_data(spec: str) -> Sequence:
-    """A data spec -> a finite sequence to evaluate on (a synthetic scene gives a held-out view set)."""
+def require_ground_truth(seq: Sequence, spec: str, what: str) -> Sequence:
+    """``seq`` if every frame has a ground-truth pose; else InputError saying ``what`` needs it."""
+    from sequences.base import ground_truth_summary
+
+    has = seq.has_ground_truth_N
+    if not has.all():
+        first = int(np.flatnonzero(~has)[0])
+        raise InputError(f"{spec}: {what} needs a ground-truth pose for every frame; ground truth: "
+                         f"{ground_truth_summary(seq)} (first without: frame {first}); `reloc localize` runs "
+                         "without it")
+    return seq
+
+
+def open_eval_data(spec: str, *, ground_truth: bool = True) -> Sequence:
+    """A data spec -> a finite sequence to evaluate on (a synthetic scene gives a held-out view set).
+
+    ``ground_truth``: refuse (InputError) a sequence with frames that have none.
+    """
     if is_synthetic(spec):
         _, _, opts = parse_synthetic_spec(spec)
         seq = open_scene(spec).training_set(opts["n"], seed=opts["seed"])  # frames carry their true modes
@@ -132,7 +155,7 @@ def open_eval_data(spec: str) -> Sequence:
         seq = open_data(spec)
     if len(seq) == 0:
         raise InputError(f"{spec}: the dataset has no frames")
-    return seq
+    return require_ground_truth(seq, spec, "evaluation") if ground_truth else seq
 
 
 def fit_recipe(name: str, model: ModelConfig, train: TrainConfig, sample: SampleConfig, data: list[str],

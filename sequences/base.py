@@ -9,6 +9,9 @@ Conventions (used across the whole project):
 - Depth, where a format has it: float32 (H, W) metres along the camera's z axis (not the ray), in the colour
   image's pixel grid as far as the format registers it; 0 where there is no measurement.
 - Timestamps are seconds (float).
+- Ground truth is optional: a robot's own recording has none. A frame without it has ``T_world_cam = None``,
+  and its row of ``poses_N44`` is NaN; ``has_ground_truth_N`` says which frames have it (see
+  ``ground_truth_summary``).
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ class Frame:
     """One camera frame with its ground truth and (optionally) odometry."""
 
     image: np.ndarray  # uint8 (H, W, 3), RGB
-    T_world_cam: np.ndarray  # (4, 4) ground-truth camera-to-world
+    T_world_cam: np.ndarray | None  # (4, 4) ground-truth camera-to-world; None: this frame has no ground truth
     timestamp: float  # seconds
     intrinsics: Intrinsics
     index: int = 0
@@ -89,8 +92,13 @@ class Sequence(_AbcSequence):
 
     @property
     def poses_N44(self) -> np.ndarray:
-        """Ground-truth ``T_world_cam`` of every frame, shape (N, 4, 4)."""
+        """Ground-truth ``T_world_cam`` of every frame, shape (N, 4, 4); NaN rows where a frame has none."""
         raise NotImplementedError
+
+    @property
+    def has_ground_truth_N(self) -> np.ndarray:
+        """Which frames have a ground-truth pose (bool, shape (N,))."""
+        return np.all(np.isfinite(self.poses_N44), axis=(1, 2))
 
     @property
     def timestamps_N(self) -> np.ndarray:
@@ -100,6 +108,14 @@ class Sequence(_AbcSequence):
     def kidnapped_N(self) -> np.ndarray:
         """Frames before which the robot was carried away (synthetic and recorded runs know; datasets don't)."""
         return np.zeros(len(self), bool)
+
+    @property
+    def odometry_gaps(self) -> list[tuple[int, int]]:
+        """Runs of frames without odometry after the first, as (first, last) frame indices (inclusive).
+
+        Readers that know (recorded bags) override it; the default says none.
+        """
+        return []
 
     def info(self) -> dict:
         """Format-specific facts for ``reloc info`` (topics, splits, ...)."""
@@ -119,3 +135,12 @@ class Sequence(_AbcSequence):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, frames={len(self)})"
+
+
+def ground_truth_summary(seq: Sequence) -> str:
+    """"all N frames", "none", or "K of N frames" for ``reloc info`` and the run reports."""
+    n = len(seq)
+    k = int(np.count_nonzero(seq.has_ground_truth_N))
+    if k == n:
+        return f"all {n} frames"
+    return "none" if k == 0 else f"{k} of {n} frames"

@@ -56,7 +56,7 @@ def write_folder(seq: Sequence, path: str | Path, *, metadata: dict | None = Non
     if n == 0:
         raise SequenceError(f"{path}: refusing to write an empty sequence")
     intrinsics = seq.intrinsics
-    poses = np.zeros((n, 4, 4))
+    poses = np.full((n, 4, 4), np.nan)  # NaN rows: frames without ground truth
     stamps = np.zeros(n)
     odometry = np.full((n, 4, 4), np.nan)
     kidnapped = np.zeros(n, dtype=bool)
@@ -67,7 +67,8 @@ def write_folder(seq: Sequence, path: str | Path, *, metadata: dict | None = Non
                                        disable=not progress)):
             check_image(frame.image, intrinsics, f"{seq.name} frame {i}")
             (tmp / _image_name(i)).write_bytes(encode_image(frame.image, ".png"))
-            poses[i] = frame.T_world_cam
+            if frame.T_world_cam is not None:
+                poses[i] = frame.T_world_cam
             stamps[i] = frame.timestamp
             if frame.T_prev_cur is not None:
                 odometry[i] = frame.T_prev_cur
@@ -105,7 +106,8 @@ class FolderSequence(Sequence):
         # ~1e-16 on every write/read cycle, and this format promises an exact round trip.
         self._poses = arrays["poses_N44"].astype(float)
         for i, T in enumerate(self._poses):
-            check_pose(T, apath, field=f"poses_N44[{i}]")
+            if not np.all(np.isnan(T)):  # an all-NaN row: this frame has no ground truth
+                check_pose(T, apath, field=f"poses_N44[{i}]")
         self._stamps = arrays["timestamps_N"].astype(float)
         if not np.all(np.isfinite(self._stamps)):
             raise FormatError(apath, "contains NaN or inf", field="timestamps_N")
@@ -193,7 +195,9 @@ class FolderSequence(Sequence):
         image_path = self.path / _image_name(i)
         image = check_image(read_image_rgb(image_path), self.intrinsics, image_path)
         modes = self._modes[i]
-        return Frame(image=image, T_world_cam=self._poses[i].copy(), timestamp=float(self._stamps[i]),
+        T = self._poses[i]
+        return Frame(image=image, T_world_cam=None if np.all(np.isnan(T)) else T.copy(),
+                     timestamp=float(self._stamps[i]),
                      intrinsics=self.intrinsics, index=i, T_prev_cur=self._odometry[i],
                      kidnapped=bool(self._kidnapped[i]), true_modes_N44=None if modes is None else modes.copy())
 

@@ -97,17 +97,27 @@ def _run(args, fcfg, outputs) -> dict:
 def print_summary(m: dict) -> None:
     from reloc.cli.args import fmt, print_rows
 
-    rows = [
-        ("frames", str(m["frames"])),
-        ("converged at frame", fmt(m["converged_frame"], "d")),
-        ("kidnappings", ", ".join(map(str, m["kidnap_frames"])) or "-"),
-        ("recovery (frames)", ", ".join(fmt(r, "d") for r in m["recovery_frames"]) or "-"),
-        ("ATE RMSE after convergence (m)", fmt(m["ate_rmse_m"])),
-        ("median error filter (m / deg)",
-         f"{fmt(m['median_translation_m'])} / {fmt(m['median_rotation_deg'], '.2f')}"),
-        ("median error single image (m / deg)",
-         f"{fmt(m['single_frame_median_translation_m'])} / {fmt(m['single_frame_median_rotation_deg'], '.2f')}"),
-        ("localized fraction", fmt(m["localized_fraction"])),
+    rows = [("frames", str(m["frames"]))]
+    if "metrics_absent" in m:
+        rows.append(("ground truth", "none: errors, ATE, convergence and recovery are not computed"))
+    else:
+        rows += [
+            ("ground truth", f"{m['ground_truth_frames']} of {m['frames']} frames (the metrics use those)"
+             if m["ground_truth_frames"] < m["frames"] else "every frame"),
+            ("converged at frame", fmt(m["converged_frame"], "d")),
+            ("kidnappings", ", ".join(map(str, m["kidnap_frames"])) or "-"),
+            ("recovery (frames)", ", ".join(fmt(r, "d") for r in m["recovery_frames"]) or "-"),
+            ("ATE RMSE after convergence (m)", fmt(m["ate_rmse_m"])),
+            ("ATE RMSE dead reckoning (m)", fmt(m["dead_reckoning_ate_rmse_m"])),
+            ("median error filter (m / deg)",
+             f"{fmt(m['median_translation_m'])} / {fmt(m['median_rotation_deg'], '.2f')}"),
+            ("median error single image (m / deg)",
+             f"{fmt(m['single_frame_median_translation_m'])} / {fmt(m['single_frame_median_rotation_deg'], '.2f')}"),
+            ("localized fraction", fmt(m["localized_fraction"])),
+        ]
+    rows += [
+        ("frames without odometry", str(m["frames_without_odometry"])),
+        ("re-injections (frames)", str(len(m["reinjections"]))),
         ("re-injection held back (frames, longest run)",
          f"{m['injection_held_back_frames']}, {m['longest_held_back_run']}"),
         ("ms per frame", fmt(1e3 * m["seconds_per_frame"], ".1f")),

@@ -45,7 +45,7 @@ def open_frame(spec: str, index: int):
     from reloc.data import open_eval_data
     from reloc.errors import InputError
 
-    seq = open_eval_data(spec)
+    seq = open_eval_data(spec, ground_truth=False)  # one frame's samples need no ground truth
     if not index < len(seq):
         raise InputError(f"--frame {index}: expected a frame index in 0..{len(seq) - 1} ({spec} has {len(seq)} "
                          f"frames), got {index}")

@@ -129,7 +129,7 @@ class LocalizeResult:
     metrics: dict  # the JSON of `reloc localize`
     timestamps_N: np.ndarray
     T_est_N44: np.ndarray  # NaN rows where the filter had no estimate
-    T_gt_N44: np.ndarray
+    T_gt_N44: np.ndarray  # NaN rows where the sequence has no ground truth
     snapshots: dict[int, tuple[np.ndarray, np.ndarray]]  # frame -> (particles_t_N3, weights_N)
     events: list[tuple[int, str]]
     seconds_per_frame: float
@@ -144,7 +144,10 @@ def scene_box(seq: Sequence) -> tuple[np.ndarray, np.ndarray]:
     scene = getattr(seq, "scene", None)
     if scene is not None:
         return np.asarray(scene.bounds_lo_3, float), np.asarray(scene.bounds_hi_3, float)
-    t = seq.poses_N44[:, :3, 3]
+    t = seq.poses_N44[seq.has_ground_truth_N, :3, 3]
+    if len(t) == 0:
+        raise InputError(f"{seq.name}: the uniform proposal draws from the scene's extent, and a sequence "
+                         "without ground truth has none: use --proposal cvae")
     return t.min(0), t.max(0)
 
 
@@ -163,14 +166,78 @@ def log_scene(recorder, seq) -> None:
         recorder.log_scene(texture_rgb=texture, texture_rect_xy=rect, texture_z_m=z,
                            camera_bounds_lo_3=scene.bounds_lo_3, camera_bounds_hi_3=scene.bounds_hi_3)
     else:
-        recorder.log_scene(points_N3=seq.poses_N44[:, :3, 3])
+        has_gt = seq.has_ground_truth_N
+        recorder.log_scene(points_N3=seq.poses_N44[has_gt, :3, 3] if has_gt.any() else None,
+                           ground_truth=bool(has_gt.any()))
+
+
+def _pose_row(T: np.ndarray) -> dict:
+    """A pose for the JSON: position and quaternion (x, y, z, w, as ROS and TUM order it)."""
+    from scipy.spatial.transform import Rotation
+
+    return {"t_xyz": [round(float(v), 6) for v in T[:3, 3]],
+            "quat_xyzw": [round(float(v), 7) for v in Rotation.from_matrix(T[:3, :3]).as_quat()]}
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
+
+
+def dead_reckoning(T_gt_N44: np.ndarray, odometry_N: list, odometry_from_N: list[int]) -> np.ndarray:
+    """The odometry integrated from the first ground-truth pose: what the images must beat.
+
+    ``odometry_N[i]``: frame i's increment from frame ``odometry_from_N[i]`` (None: none; the pose is held).
+    NaN rows before the first frame with ground truth, and everywhere for a sequence without any.
+    """
+    n = len(T_gt_N44)
+    out = np.full((n, 4, 4), np.nan)
+    has_gt = np.flatnonzero(np.all(np.isfinite(T_gt_N44), axis=(1, 2)))
+    if len(has_gt) == 0:
+        return out
+    k0 = int(has_gt[0])
+    out[k0] = T_gt_N44[k0]
+    for i in range(k0 + 1, n):
+        inc, j = odometry_N[i], odometry_from_N[i]
+        out[i] = out[i - 1] if inc is None or j < k0 else out[j] @ inc
+    return out
+
+
+def ground_truth_metrics(t_err_N, r_err_N, kidnaps: list[int], has_gt_N: np.ndarray, cfg: LocalizeConfig) -> dict:
+    """``sequence_metrics`` on the frames that have ground truth, with frame numbers of the whole sequence."""
+    frames = np.flatnonzero(has_gt_N)
+    # A kidnapping on a frame without ground truth counts from the next frame that has it.
+    mapped = sorted({int(np.searchsorted(frames, k)) for k in kidnaps if np.searchsorted(frames, k) < len(frames)})
+    m = sequence_metrics(t_err_N[frames], r_err_N[frames], mapped, t_thresh_m=cfg.t_thresh_m,
+                         r_thresh_deg=cfg.r_thresh_deg, hold=cfg.hold_frames)
+
+    def back(k):
+        return None if k is None else int(frames[k])
+
+    m["converged_frame"] = back(m["converged_frame"])
+    m["kidnap_frames"] = [back(k) for k in mapped]
+    m["recovered_frames"] = [back(k) for k in m["recovered_frames"]]
+    m["recovery_frames"] = [None if j is None else j - k for k, j in zip(m["kidnap_frames"], m["recovered_frames"],
+                                                                         strict=True)]
+    m["frames"] = int(len(has_gt_N))
+    m["ground_truth_frames"] = int(len(frames))
+    return m
+
+
+NO_GROUND_TRUTH = ("the sequence has no ground truth: errors, ATE, convergence and recovery need it, and none "
+                   "is computed from anything else")
 
 
 def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np.ndarray]],
              cfg: LocalizeConfig, *, recorder=None, box: tuple[np.ndarray, np.ndarray] | None = None,
-             progress: bool = True, max_frames: int | None = None, snapshot_every: int | None = None
-             ) -> LocalizeResult:
-    """Run the particle filter over ``seq`` with ``samples(i, frame) -> (R_M33, t_M3)`` as its measurement."""
+             progress: bool = True, max_frames: int | None = None, snapshot_every: int | None = None,
+             estimate_sink=None) -> LocalizeResult:
+    """Run the particle filter over ``seq`` with ``samples(i, frame) -> (R_M33, t_M3)`` as its measurement.
+
+    Ground truth is optional: frames without it are localized as the others, and the metrics that need it use
+    the frames that have it (``ground_truth_frames``; absent with ``metrics_absent`` saying why when none has).
+    ``estimate_sink``: an object with ``write(stamp_ns, T_map_base, cov_6x6, particles_R_N33, particles_t_N3,
+    weights_N, T_odom_base)`` called once per frame (e.g. ``sequences.ros2_estimate.EstimateBagWriter``).
+    """
     import time
 
     recorder = recorder or NullRecorder()
@@ -180,30 +247,39 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     fcfg = cfg.filter_config()
     pf = ParticleFilter(fcfg, rng=np.random.default_rng([cfg.seed, 11]))
     uniform_rng = np.random.default_rng([cfg.seed, 13])
-    lo, hi = box if box is not None else scene_box(seq)
+    lo, hi = box if box is not None else (scene_box(seq) if cfg.proposal == "uniform" else (None, None))
 
     def uniform(m: int):
         return uniform_poses(m, uniform_rng, lo, hi, rotation=cfg.uniform_rotation)
 
     T_est = np.full((n, 4, 4), np.nan)
     T_gt = seq.poses_N44[:n].copy()
+    has_gt = np.all(np.isfinite(T_gt), axis=(1, 2))
     T_single = np.full((n, 4, 4), np.nan)
     stamps = np.zeros(n)
+    odometry: list[np.ndarray | None] = []
+    odometry_from: list[int] = []
     per_frame: list[dict] = []
     events: list[tuple[int, str]] = []
     snapshots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     kidnaps: list[int] = []
     found: list[int] = []  # the kidnappings found from ground truth and odometry (not flagged by the data)
+    injections: list[dict] = []
     was_converged = False
     snap_every = snapshot_every or max(1, n // 6)
     elapsed = 0.0
+    T_odom = np.eye(4)  # the odometry frame's pose of the camera, composed from the increments when not given
     for i in tqdm(range(n), desc=f"localize {seq.name}", unit="frame", disable=not progress):
         frame = seq[i]
         stamps[i] = frame.timestamp
+        odo_from = int(frame.flags.get("odometry_from", i - 1))  # after an odometry gap: the last frame with it
+        odometry.append(frame.T_prev_cur)
+        odometry_from.append(odo_from)
         t0 = time.perf_counter()
         R_s, t_s = samples(i, frame)
         frame_events: list[str] = []
-        jump = unseen_jump(T_gt[i - 1], T_gt[i], frame.T_prev_cur) if i > 0 and pf.initialized else None
+        jump = (unseen_jump(T_gt[odo_from], T_gt[i], frame.T_prev_cur)
+                if i > 0 and pf.initialized and odo_from >= 0 else None)
         if frame.kidnapped:
             kidnaps.append(i)
             frame_events.append("kidnapped (ground truth: the robot was carried away)")
@@ -213,22 +289,26 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
             found.append(i)
             frame_events.append(f"kidnapped (found: the ground truth moved {jump[0]:.2f} m / {jump[1]:.0f} deg "
                                 "more than the odometry)")
+        dt = float(frame.timestamp - stamps[i - 1]) if i > 0 else None
         if not pf.initialized:
             pf.initialize(*((R_s, t_s) if cfg.proposal == "cvae" else uniform(fcfg.n_particles)))
             frame_events.append(f"seeded {fcfg.n_particles} particles from the {cfg.proposal} proposal")
             odo = None
         else:
             odo = frame.T_prev_cur
+            if odo is None and odometry[i - 1] is not None:  # said once, where a gap starts
+                frame_events.append("odometry gap: predicting without odometry, the spread grown with the time")
         prop = (None, None)
         if fcfg.injection != "none":
             prop = (R_s, t_s) if cfg.proposal == "cvae" else uniform(len(R_s))
-        res = pf.step(odo, R_s, t_s, *prop)
+        res = pf.step(odo, R_s, t_s, *prop, dt_s=dt if odo is None and dt is not None and dt >= 0 else None)
         elapsed += time.perf_counter() - t0
         T_est[i] = res.estimate.T_world_cam
         T_single[i] = _mean_pose(R_s, t_s)
         t_err, r_err = (float(v[0]) for v in pose_errors(T_est[i:i + 1], T_gt[i:i + 1]))
         if res.n_injected > 0:
             frame_events.append(f"re-injection: {res.n_injected} particles from the {cfg.proposal} proposal")
+            injections.append({"frame": i, "timestamp": float(frame.timestamp), "particles": int(res.n_injected)})
         if res.injection_held_back:
             frame_events.append("re-injection held back: the view is ambiguous (ambiguity gate)")
         if res.converged and not was_converged:
@@ -242,45 +322,76 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         if i % snap_every == 0 or frame.kidnapped:
             snapshots[i] = (ps.t_N3.copy(), weights.copy())
         w_ratio = res.w_fast / res.w_slow if res.w_slow and res.w_fast is not None else None
-        per_frame.append({"t_err_m": t_err, "r_err_deg": r_err, "n_hypotheses": int(res.n_hypotheses),
+        cov = res.estimate.covariance_6x6()
+        per_frame.append({"timestamp": float(frame.timestamp), "estimate": _pose_row(res.estimate.T_world_cam),
+                          "covariance_6x6": [round(float(v), 9) for v in cov.ravel()],
+                          "hypotheses": [{**_pose_row(h.T_world_cam), "weight": round(float(h.weight), 6)}
+                                         for h in res.hypotheses],
+                          "t_err_m": _finite_or_none(t_err), "r_err_deg": _finite_or_none(r_err),
+                          "n_hypotheses": int(res.n_hypotheses),
                           "converged": bool(res.converged), "ess": float(res.ess),
                           "n_injected": int(res.n_injected), "injection_held_back": bool(res.injection_held_back),
-                          "top_weight": float(res.estimate.weight)})
+                          "top_weight": float(res.estimate.weight), "odometry": frame.T_prev_cur is not None})
+        if estimate_sink is not None:
+            T_given = frame.flags.get("T_odom_cam")
+            if T_given is not None:
+                T_odom_now = np.asarray(T_given, float)
+            elif frame.T_prev_cur is not None and i > 0:
+                T_odom_now = T_odom = T_odom @ frame.T_prev_cur
+            else:
+                T_odom_now = None if i > 0 else T_odom
+            estimate_sink.write(int(round(frame.timestamp * 1e9)), res.estimate.T_world_cam, cov, ps.R_N33, ps.t_N3,
+                                weights, T_odom_now)
         recorder.log_frame(FrameLog(
             index=i, timestamp=frame.timestamp, image=frame.image, intrinsics=frame.intrinsics,
             T_world_cam_gt=frame.T_world_cam, T_world_cam_est=res.estimate.T_world_cam,
             samples_t_M3=t_s, particles_t_N3=ps.t_N3, particles_w_N=weights,
             hypotheses=[(h.T_world_cam, h.weight) for h in res.hypotheses],
-            t_err_m=t_err, r_err_deg=r_err, ess=res.ess, n_hypotheses=res.n_hypotheses, w_ratio=w_ratio,
-            n_injected=res.n_injected, events=frame_events))
-    t_err_N, r_err_N = pose_errors(T_est, T_gt)
-    s_t_N, s_r_N = pose_errors(T_single, T_gt)
-    metrics = sequence_metrics(t_err_N, r_err_N, kidnaps, t_thresh_m=cfg.t_thresh_m,
-                               r_thresh_deg=cfg.r_thresh_deg, hold=cfg.hold_frames)
-    after = np.zeros(n, bool)
-    if metrics["converged_frame"] is not None:
-        after[metrics["converged_frame"]:] = True
-    metrics.update({
-        "kidnap_frames_found": found,  # of kidnap_frames, those found by LocalizeConfig.kidnap_jump_*
+            t_err_m=_finite_or_none(t_err), r_err_deg=_finite_or_none(r_err), ess=res.ess,
+            n_hypotheses=res.n_hypotheses, w_ratio=w_ratio, n_injected=res.n_injected, events=frame_events))
+    metrics = {
         "sequence": seq.name,
+        "frames": int(n),
+        "ground_truth_frames": int(has_gt.sum()),
         "proposal": cfg.proposal,
         "injection": fcfg.injection,
         "particles": fcfg.n_particles,
         "samples_per_frame": cfg.n_samples,
-        # The single-image posterior alone (mean of its samples), on the same frames, for comparison.
-        "single_frame_median_translation_m": float(np.median(s_t_N)),
-        "single_frame_median_rotation_deg": float(np.median(s_r_N)),
-        "single_frame_median_translation_after_convergence_m": (
-            float(np.median(s_t_N[after])) if after.any() else None),
         "seconds_per_frame": elapsed / n,
+        "frames_without_odometry": int(sum(o is None for o in odometry[1:])),
+        "reinjections": injections,
         # Frames on which the ambiguity gate held re-injection back, and the longest run of them: a long run
         # means the filter wanted to relocalise and no view was unambiguous enough (FilterConfig).
         "injection_held_back_frames": int(sum(r["injection_held_back"] for r in per_frame)),
         "longest_held_back_run": longest_run([r["injection_held_back"] for r in per_frame]),
-        "per_frame": per_frame,
-    })
-    for row, st, sr in zip(per_frame, s_t_N, s_r_N, strict=True):
-        row["single_frame_t_err_m"], row["single_frame_r_err_deg"] = float(st), float(sr)
+    }
+    if has_gt.any():
+        t_err_N, r_err_N = pose_errors(T_est, T_gt)
+        s_t_N, s_r_N = pose_errors(T_single, T_gt)
+        metrics.update(ground_truth_metrics(t_err_N, r_err_N, kidnaps, has_gt, cfg))
+        converged = metrics["converged_frame"]
+        after = has_gt & (np.arange(n) >= converged) if converged is not None else np.zeros(n, bool)
+        T_dr = dead_reckoning(T_gt, odometry, odometry_from)
+        d_t_N, _ = pose_errors(T_dr, T_gt)
+        dr_ok = np.isfinite(d_t_N)
+        metrics.update({
+            "kidnap_frames_found": found,  # of kidnap_frames, those found by LocalizeConfig.kidnap_jump_*
+            # The single-image posterior alone (mean of its samples), on the same frames, for comparison.
+            "single_frame_median_translation_m": float(np.median(s_t_N[has_gt])),
+            "single_frame_median_rotation_deg": float(np.median(s_r_N[has_gt])),
+            "single_frame_median_translation_after_convergence_m": (
+                float(np.median(s_t_N[after])) if after.any() else None),
+            # The odometry alone, integrated from the first ground-truth pose (blind to kidnappings): every
+            # frame with ground truth, and the final error.
+            "dead_reckoning_ate_rmse_m": float(np.sqrt(np.mean(d_t_N[dr_ok] ** 2))) if dr_ok.any() else None,
+            "dead_reckoning_final_error_m": float(d_t_N[dr_ok][-1]) if dr_ok.any() else None,
+            "filter_ate_all_frames_m": float(np.sqrt(np.mean(t_err_N[has_gt] ** 2))),
+        })
+        for row, st, sr in zip(per_frame, s_t_N, s_r_N, strict=True):
+            row["single_frame_t_err_m"], row["single_frame_r_err_deg"] = _finite_or_none(st), _finite_or_none(sr)
+    else:
+        metrics["metrics_absent"] = NO_GROUND_TRUTH
+    metrics["per_frame"] = per_frame
     return LocalizeResult(metrics, stamps, T_est, T_gt, snapshots, events, elapsed / n)
 
 
@@ -316,7 +427,12 @@ def write_outputs(result: LocalizeResult, cfg: LocalizeConfig, outputs: OutputSe
         from reloc.visualization.figures import summary_figure
 
         pf = result.metrics["per_frame"]
+
+        def series(key):
+            return np.array([np.nan if r[key] is None else r[key] for r in pf], dtype=float)
+
         summary_figure(outputs.tmp("--figure"), result.T_gt_N44[:, :3, 3], result.T_est_N44[:, :3, 3],
-                       np.array([r["t_err_m"] for r in pf]), np.array([r["r_err_deg"] for r in pf]),
-                       result.snapshots, result.events, title=f"{result.metrics['sequence']}: "
-                       f"{result.metrics['proposal']} proposal, {result.metrics['injection']} injection")
+                       series("t_err_m"), series("r_err_deg"), result.snapshots, result.events,
+                       title=f"{result.metrics['sequence']}: "
+                       f"{result.metrics['proposal']} proposal, {result.metrics['injection']} injection",
+                       weight_N=series("top_weight"))

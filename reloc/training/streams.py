@@ -21,6 +21,7 @@ from reloc.data import (
     is_synthetic,
     open_data,
     open_scene,
+    require_ground_truth,
 )
 from reloc.errors import InputError
 from reloc.models.base import PoseNormalization
@@ -279,7 +280,7 @@ def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: in
     if ambiguous_fraction > 0:
         raise InputError(f"ambiguous_fraction: only for a synthetic scene; use 0 with "
                          f"{', '.join(specs)}")
-    sequences = [open_data(s) for s in specs]
+    sequences = [require_ground_truth(open_data(s), s, "training") for s in specs]
     for spec, seq in zip(specs, sequences, strict=True):
         if len(seq) == 0:
             raise InputError(f"{spec}: the dataset has no frames")

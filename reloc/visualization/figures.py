@@ -62,7 +62,8 @@ def _event_kind(text: str) -> str:
 
 def _draw_tracks(ax, gt_N3: np.ndarray, est_N3: np.ndarray, *, thin: bool = False) -> None:
     lw = 0.8 if thin else 1.6
-    ax.plot(gt_N3[:, 0], gt_N3[:, 1], color=GT_COLOR, lw=lw, label="ground truth")
+    if np.isfinite(gt_N3[:, :2]).all(axis=1).any():  # a robot's own recording has none
+        ax.plot(gt_N3[:, 0], gt_N3[:, 1], color=GT_COLOR, lw=lw, label="ground truth")
     # NaN rows (no estimate) leave gaps in the line.
     ax.plot(est_N3[:, 0], est_N3[:, 1], color=EST_COLOR, lw=lw * 0.8, alpha=0.9, label="estimate")
     ax.grid(True, lw=0.3, alpha=0.5)
@@ -82,6 +83,7 @@ def summary_figure(
     max_snapshots: int = 4,
     dpi: int = 110,
     overwrite: bool = True,
+    weight_N=None,
 ) -> Path:
     """Write the summary figure of a run to ``path`` (format from its suffix, e.g. .png), atomically.
 
@@ -89,6 +91,8 @@ def summary_figure(
     ``t_err_m_N`` / ``r_err_deg_N``: errors per frame (NaN where undefined);
     ``particle_snapshots``: ``{frame: (particles_t_N3, weights_N or None)}``, up to ``max_snapshots`` drawn
     (evenly chosen); ``events``: ``(frame, text)`` pairs, e.g. ``(120, "kidnapped")``.
+    ``weight_N``: the estimate's weight per frame; drawn in the lower panel in place of the errors when the
+    run has no ground truth (every error NaN), so that a robot's own recording still shows when it was sure.
     """
     path = Path(path)
     gt = _as_N3(gt_t_N3, "gt_t_N3")
@@ -134,12 +138,17 @@ def summary_figure(
     grid = fig.add_gridspec(2, ncols, height_ratios=[panel_h + 1.0, 2.6])
 
     ax = fig.add_subplot(grid[0, 0])
+    has_gt = bool(np.isfinite(gt[:, :2]).all(axis=1).any())
     _draw_tracks(ax, gt, est)
-    ax.plot(*gt[0, :2], "o", color=GT_COLOR, ms=5)
-    ax.annotate("start", gt[0, :2], textcoords="offset points", xytext=(4, 4), fontsize=7)
+    track = gt if has_gt else est  # events and the start are marked on the ground truth, else the estimate
+    start = track[np.flatnonzero(np.isfinite(track[:, :2]).all(axis=1))[0], :2] if np.isfinite(
+        track[:, :2]).all(axis=1).any() else None
+    if start is not None:
+        ax.plot(*start, "o", color=GT_COLOR if has_gt else EST_COLOR, ms=5)
+        ax.annotate("start", start, textcoords="offset points", xytext=(4, 4), fontsize=7)
     labelled = set()
     for frame, kind in major:
-        ax.plot(*gt[frame, :2], "X", color=EVENT_COLORS[kind], ms=7, mec="k", mew=0.4,
+        ax.plot(*track[frame, :2], "X", color=EVENT_COLORS[kind], ms=7, mec="k", mew=0.4,
                 label=None if kind in labelled else kind)
         labelled.add(kind)
     frame_axes(ax)
@@ -155,7 +164,8 @@ def summary_figure(
         w_rel = w / w.max() if w.max() > 0 else np.ones_like(w)
         sub.scatter(t_P3[order, 0], t_P3[order, 1], c=w_rel[order], cmap="viridis", vmin=0, vmax=1, s=3,
                     linewidths=0, alpha=0.8)
-        sub.plot(*gt[frame, :2], "*", color=GT_COLOR, ms=11, mec="k", mew=0.6)
+        if np.all(np.isfinite(gt[frame, :2])):
+            sub.plot(*gt[frame, :2], "*", color=GT_COLOR, ms=11, mec="k", mew=0.6)
         if np.all(np.isfinite(est[frame, :2])):
             sub.plot(*est[frame, :2], "P", color=EST_COLOR, ms=8, mec="k", mew=0.5)
         frame_axes(sub)
@@ -164,14 +174,26 @@ def summary_figure(
 
     err = fig.add_subplot(grid[1, :])
     frames = np.arange(n)
-    err.plot(frames, t_err, color="#e65a28", lw=1.2, label="translation error (m)")
+    no_errors = not np.isfinite(t_err).any()
+    if no_errors and weight_N is not None:
+        err.plot(frames, _as_N(weight_N, "weight_N", n), color="#e65a28", lw=1.2,
+                 label="estimate's weight (no ground truth: no errors)")
+        err.set_ylabel("estimate's weight", color="#e65a28")
+        err.set_ylim(0, 1.05)
+    else:
+        err.plot(frames, t_err, color="#e65a28", lw=1.2, label="translation error (m)")
+        err.set_ylabel("translation error (m)", color="#e65a28")
     err.set_xlabel("frame")
-    err.set_ylabel("translation error (m)", color="#e65a28")
     err.set_xlim(0, max(n - 1, 1))
     err.grid(True, lw=0.3, alpha=0.5)
     rot = err.twinx()
-    rot.plot(frames, r_err, color="#3c8ce6", lw=1.0, alpha=0.8, label="rotation error (deg)")
-    rot.set_ylabel("rotation error (deg)", color="#3c8ce6")
+    n_rot_lines = 0
+    if no_errors:
+        rot.set_yticks([])
+    else:
+        rot.plot(frames, r_err, color="#3c8ce6", lw=1.0, alpha=0.8, label="rotation error (deg)")
+        rot.set_ylabel("rotation error (deg)", color="#3c8ce6")
+        n_rot_lines = 1
     for frame, kind in major:
         err.axvline(frame, color=EVENT_COLORS[kind], lw=0.9, ls="--")
         rot.annotate(kind, (frame, 0.98), xycoords=("data", "axes fraction"), rotation=90, fontsize=7,
@@ -183,7 +205,7 @@ def summary_figure(
                  transform=rot.get_xaxis_transform(), label=kind)
     for frame in shown:
         err.axvline(frame, color="k", lw=0.5, ls=":", alpha=0.6)
-    lines = err.get_lines()[:1] + rot.get_lines()[:1] + rot.get_lines()[1:len({k for _, k in minor}) + 1]
+    lines = err.get_lines()[:1] + rot.get_lines()[:n_rot_lines + len({k for _, k in minor})]
     err.legend(lines, [ln.get_label() for ln in lines], fontsize=7, loc="lower left", bbox_to_anchor=(0, 1),
                ncols=2, frameon=False)
     if title:

@@ -159,21 +159,25 @@ class RecordingConfig:
 # --- blueprint ---------------------------------------------------------------------------------------------
 
 
-def default_blueprint(eye_position_3=None, eye_target_3=None, *, show_grid: bool = True) -> rrb.Blueprint:
+def default_blueprint(eye_position_3=None, eye_target_3=None, *, show_grid: bool = True,
+                      ground_truth: bool = True) -> rrb.Blueprint:
     """The layout saved with every recording: 3D world, camera image, event log, and the scalar plots.
 
     ``eye_position_3`` / ``eye_target_3``: the 3D view's initial eye (world coordinates); None lets the
     viewer choose from the scene bounds. ``show_grid``: the 3D view's ground grid (z = 0).
+    ``ground_truth=False`` (a robot's own recording): no error plots, and the camera image is the one the
+    estimate's frustum carries.
     """
+    errors = [rrb.TimeSeriesView(origin="plots/t_err_m", name="translation error (m)"),
+              rrb.TimeSeriesView(origin="plots/r_err_deg", name="rotation error (deg)")] if ground_truth else []
     plots = rrb.Horizontal(
-        rrb.TimeSeriesView(origin="plots/t_err_m", name="translation error (m)"),
-        rrb.TimeSeriesView(origin="plots/r_err_deg", name="rotation error (deg)"),
+        *errors,
         rrb.TimeSeriesView(origin="plots/ess", name="effective sample size"),
         rrb.TimeSeriesView(contents=["plots/n_hypotheses", "plots/n_injected"], name="hypotheses / injected"),
         rrb.TimeSeriesView(origin="plots/w_ratio", name="w_fast / w_slow"),
     )
     side = rrb.Vertical(
-        rrb.Spatial2DView(origin="world/gt_camera/image", name="camera"),
+        rrb.Spatial2DView(origin=f"{image_parent(ground_truth)}/image", name="camera"),
         rrb.TextLogView(origin="events", name="events"),
         row_shares=[3, 2],
     )
@@ -193,6 +197,11 @@ def default_blueprint(eye_position_3=None, eye_target_3=None, *, show_grid: bool
 
 
 # --- helpers ----------------------------------------------------------------------------------------------
+
+
+def image_parent(ground_truth: bool) -> str:
+    """The camera whose frustum shows the image: the ground truth's, else (no ground truth) the estimate's."""
+    return "world/gt_camera" if ground_truth else "world/est_camera"
 
 
 def _viridis_lut_256() -> np.ndarray:
@@ -334,6 +343,7 @@ class Recorder:
         self._batch_scalars = not live
         self._scalar_rows: dict[str, list[tuple[int, float, float]]] = {k: [] for k in SCALAR_NAMES}
         self._blueprint_sent = False
+        self._ground_truth = True  # log_scene(ground_truth=False): a sequence without any ground truth
         self._log_series_styles()
 
     def _send_blueprint(self, blueprint: rrb.Blueprint) -> None:
@@ -365,8 +375,12 @@ class Recorder:
         camera_bounds_hi_3=None,
         eye_position_3=None,
         eye_target_3=None,
+        ground_truth: bool = True,
     ) -> None:
         """Log the static scene once: world coordinates and axes, and a textured plane or a point cloud.
+
+        ``ground_truth=False``: the sequence has none; the blueprint leaves out the error plots and the camera
+        image goes under the estimate's frustum (``world/est_camera/image``).
 
         ``texture_rgb`` (uint8 HxWx3) lies flat at height ``texture_z_m``, covering the world rectangle
         ``texture_rect_xy = (x_min, y_min, x_max, y_max)``: texture row 0 is at y_min, column 0 at x_min
@@ -378,6 +392,7 @@ class Recorder:
         in, e.g. ``scene.bounds_lo_3``) place it better.
         """
         self._check_space()
+        self._ground_truth = bool(ground_truth)
         vc = getattr(rr.ViewCoordinates, view_coordinates, None) if view_coordinates.isupper() else None
         if vc is None:
             raise RecordingError(f"log_scene: view_coordinates {view_coordinates!r} is not a "
@@ -399,7 +414,8 @@ class Recorder:
         if (eye_position_3 is None) != (eye_target_3 is None):
             raise RecordingError("log_scene: give both eye_position_3 and eye_target_3, or neither")
         # The textured plane orients the view; the ground grid would only clutter it.
-        self._send_blueprint(default_blueprint(eye_position_3, eye_target_3, show_grid=texture_rgb is None))
+        self._send_blueprint(default_blueprint(eye_position_3, eye_target_3, show_grid=texture_rgb is None,
+                                               ground_truth=self._ground_truth))
         if points_N3 is not None:
             pts = _check_array(points_N3, "points_N3", (-1, 3))
             colors = None if point_colors_N3 is None else _check_array(point_colors_N3, "point_colors_N3",
@@ -505,7 +521,8 @@ class Recorder:
         """The camera image (with its frustum), the sample cloud, the particles and the hypotheses."""
         rec, cfg = self._rec, self.config
         image = rr.EncodedImage.cleared() if f.image is None else self._encode_image(f.image, f.index)
-        rec.log("world/gt_camera/image", gt_pinhole, image)  # one row: the frustum and the image it shows
+        # One row: the frustum and the image it shows.
+        rec.log(f"{image_parent(self._ground_truth)}/image", gt_pinhole, image)
         if f.samples_t_M3 is not None:
             t = _check_array(f.samples_t_M3, "samples_t_M3", (-1, 3), f.index).astype(np.float32)
             rec.log("world/samples", rr.Points3D(t, radii=_ui(cfg.sample_radius_px), colors=_SAMPLE_RGBA))
