@@ -36,7 +36,7 @@ class MotionNoise:
     no_odometry_trans_m: float = 0.05  # sigmas used when there is no odometry at all (T_prev_cur None)
     no_odometry_rot_deg: float = 3.0
     # Without odometry for a known time dt (a gap in a recording), a random walk whose spread grows with the
-    # time elapsed, as a robot that kept moving unseen: sigma = rate * sqrt(dt), never below the per-frame
+    # time elapsed, as a robot that kept moving unseen: sigma = rate * sqrt(dt), in place of the per-frame
     # sigmas above. sqrt(dt) makes the spread after a gap independent of how many frames fell into it.
     no_odometry_trans_m_per_sqrt_s: float = 0.2
     no_odometry_rot_deg_per_sqrt_s: float = 12.0
@@ -48,9 +48,10 @@ class MotionNoise:
         the time elapsed (see the fields); without it the per-frame sigmas.
         """
         if T_prev_cur is None:
-            root = math.sqrt(max(dt_s, 0.0)) if dt_s is not None else 0.0
-            return (max(self.no_odometry_trans_m, self.no_odometry_trans_m_per_sqrt_s * root),
-                    math.radians(max(self.no_odometry_rot_deg, self.no_odometry_rot_deg_per_sqrt_s * root)))
+            if dt_s is None:
+                return self.no_odometry_trans_m, math.radians(self.no_odometry_rot_deg)
+            root = math.sqrt(max(dt_s, 0.0))
+            return self.no_odometry_trans_m_per_sqrt_s * root, math.radians(self.no_odometry_rot_deg_per_sqrt_s * root)
         d = float(np.linalg.norm(T_prev_cur[:3, 3]))
         theta = float(rotation_angle(T_prev_cur[:3, :3]))
         sigma_rot = self.alpha1 * theta + self.alpha2 * d

@@ -92,3 +92,25 @@ def test_predict_repeats_with_the_same_seed():
     c = predict(R0, t0, T_inc, MotionNoise(), np.random.default_rng(8))
     np.testing.assert_array_equal(a[1], b[1])
     assert not np.allclose(a[1], c[1])
+
+
+def test_without_odometry_the_spread_grows_with_the_time_elapsed():
+    noise = MotionNoise()
+    assert noise.sigmas(None) == (noise.no_odometry_trans_m, math.radians(noise.no_odometry_rot_deg))
+    assert noise.sigmas(None, dt_s=0.0) == (0.0, 0.0)  # no time elapsed, no spread
+    s1, r1 = noise.sigmas(None, dt_s=1.0)
+    s4, r4 = noise.sigmas(None, dt_s=4.0)
+    assert s1 == pytest.approx(noise.no_odometry_trans_m_per_sqrt_s)
+    assert s4 == pytest.approx(2 * s1) and r4 == pytest.approx(2 * r1)  # a random walk: sigma ~ sqrt(dt)
+    # The spread after a gap does not depend on how many frames fell into it: 50 steps of 1/30 s against 5 of
+    # 1/3 s, measured on the particles.
+    rng = np.random.default_rng(0)
+    R, t = np.tile(np.eye(3), (4000, 1, 1)), np.zeros((4000, 3))
+    spreads = []
+    for steps in (50, 5):
+        Rk, tk = R, t
+        for _ in range(steps):
+            Rk, tk = predict(Rk, tk, None, noise, rng, dt_s=(50 / 30) / steps)
+        spreads.append(float(np.std(tk[:, 0])))
+    expected = noise.no_odometry_trans_m_per_sqrt_s * math.sqrt(50 / 30)
+    assert spreads[0] == pytest.approx(expected, rel=0.1) and spreads[1] == pytest.approx(expected, rel=0.1)

@@ -47,3 +47,16 @@ def test_errors_are_one_line_and_exit_2(tmp_path, capsys):
     assert main(["info", str(tmp_path / "scene"), "-o", "bogus=1"]) == 2
     assert "takes no option bogus" in capsys.readouterr().err
     assert listing(tmp_path) == before
+
+
+def test_info_takes_reader_options_in_the_spec_and_intrinsics_as_text(tmp_path, capsys):
+    make_sevenscenes(tmp_path / "scene")
+    spec = f"{tmp_path / 'scene'}?rate_hz=10&intrinsics=585,585,320,240,640,480"
+    assert main(["info", spec]) == 0
+    out = capsys.readouterr().out
+    assert "rate_hz: 10.000" in out and "intrinsics: fx=585.00 fy=585.00 cx=320.00 cy=240.00 640x480" in out
+    assert main(["info", f"{tmp_path / 'scene'}?intrinsics=585,585,320,240"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "option intrinsics" in err and "fx,fy,cx,cy,width,height" in err and "got 4 values" in err
+    assert main(["info", f"{tmp_path / 'scene'}?rate_hz=10", "-o", "rate_hz=5"]) == 2
+    assert "given twice" in capsys.readouterr().err
