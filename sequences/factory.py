@@ -10,6 +10,12 @@
                                                            -> 7-Scenes (``SevenScenesSequence``)
 - ``<scene>/{train,test}/seqXX/rgb_matched/``, a split folder, or one ``seqXX`` folder
                                                            -> Ambiguous Relocalization (``AmbiguousRelocSequence``)
+- a folder holding a COLMAP model (``cameras`` + ``images``, ``.bin`` or ``.txt``), or whose ``sparse/0/`` or
+  ``sparse/`` holds one (a COLMAP project: ``images/`` + ``sparse/0/``)  -> COLMAP (``ColmapSequence``)
+- a folder with ``transforms.json``, or a ``transforms*.json`` file  -> nerfstudio / instant-ngp
+                                                           (``NerfstudioSequence``); a folder with both a COLMAP
+                                                           model and ``transforms.json`` reads as COLMAP: open
+                                                           the json itself for the other
 - a folder with ``poses.txt`` and ``images/`` (or that ``poses.txt``) -> VaPoR ceiling data (``VaporSequence``)
 
 ``options`` go to the reader (an option it does not take is an error listing the ones it does); their values
@@ -17,25 +23,28 @@ are checked first (a number where one is expected, positive rates, text topics),
 ``OptionError`` naming the option.
 ``split`` (datasets): None (default) = every frame the path holds, train before test; "train" / "test"
 pick one split. ``intrinsics`` may be an ``Intrinsics`` or its dict; ``odometry_noise`` an
-``OdometryNoise``, its dict, or None for exact increments.
+``OdometryNoise``, its dict, or None for exact increments. ``image_dir`` (COLMAP) is a folder path.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import inspect
+import os
 from pathlib import Path
 
 import numpy as np
 
 from ._common import OptionError, checked_number
 from .ambiguous import AmbiguousRelocSequence, is_ambiguous
-from .base import Intrinsics, Sequence
+from .base import Intrinsics, Sequence, ground_truth_summary
 from .cambridge import CambridgeSequence, is_cambridge
+from .colmap import ColmapSequence, is_colmap
 from .errors import MissingDataError, UnknownFormatError
 from .folder import FolderSequence, is_folder_format
 from .geometry import trajectory_length_m
 from .mcap_bag import McapSequence, is_mcap
+from .nerfstudio import NerfstudioSequence, is_nerfstudio
 from .odometry import OdometryNoise
 from .sevenscenes import SevenScenesSequence, is_sevenscenes
 from .vapor import VaporSequence, is_vapor
@@ -50,13 +59,17 @@ READERS = [
     ("7scenes", is_sevenscenes, SevenScenesSequence, "seq-XX/frame-XXXXXX.pose.txt (7-Scenes)"),
     ("ambiguous", is_ambiguous, AmbiguousRelocSequence,
      "{train,test}/seqXX/rgb_matched/ (Ambiguous Relocalization)"),
+    # The mapping tools' outputs: COLMAP first, as the source a transforms.json beside it was made from.
+    ("colmap", is_colmap, ColmapSequence, "cameras + images .bin/.txt, here or in sparse/0 or sparse (COLMAP)"),
+    ("nerfstudio", is_nerfstudio, NerfstudioSequence, "transforms.json (nerfstudio / instant-ngp)"),
     # Last: poses.txt beside images/ is the most generic layout, so any format above wins a folder that has both.
     ("vapor", is_vapor, VaporSequence, "poses.txt beside images/ (VaPoR ceiling data)"),
 ]
 
 
 def detect_format(path: str | Path) -> str:
-    """The format name of ``path`` ("mcap", "folder", "cambridge", "7scenes", "ambiguous", "vapor")."""
+    """The format name of ``path`` ("mcap", "folder", "cambridge", "7scenes", "ambiguous", "colmap", "nerfstudio",
+    "vapor")."""
     path = Path(path)
     if not path.exists():
         raise MissingDataError(f"{path}: no such file or folder")
@@ -70,6 +83,26 @@ def detect_format(path: str | Path) -> str:
 # Options some reader takes, by kind of value; open_sequence checks them before any reader runs.
 _POSITIVE_NUMBERS = ("rate_hz", "max_time_gap_s")
 _TEXTS = ("split", "image_topic", "camera_info_topic", "odometry_topic", "ground_truth_topic")
+_FOLDERS = ("image_dir",)
+
+
+INTRINSICS_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
+INTRINSICS_FORM = "six comma-separated numbers fx,fy,cx,cy,width,height (e.g. 585,585,320,240,640,480)"
+
+
+def _intrinsics_text(text: str) -> list:
+    """``"585,585,320,240,640,480"`` -> its six numbers (checked by ``_intrinsics`` afterwards)."""
+    parts = [p.strip() for p in text.strip().strip("[]()").split(",")]
+    values = []
+    for key, part in zip(INTRINSICS_KEYS, parts, strict=False):
+        try:
+            values.append(float(part))
+        except ValueError:
+            raise ValueError(f"expected {INTRINSICS_FORM}, got {text!r} ({key} = {part!r} is not a number)") from None
+    if len(parts) != len(INTRINSICS_KEYS):
+        raise ValueError(f"expected {INTRINSICS_FORM}, got {len(parts)} values in {text!r}")
+    return [int(v) if k in ("width", "height") and v == int(v) else v for k, v in zip(INTRINSICS_KEYS, values,
+                                                                                       strict=True)]
 
 
 def _intrinsics(value: dict) -> Intrinsics:
@@ -111,11 +144,21 @@ def _check_option(name: str, value):
         if value is not None and not isinstance(value, str):
             raise ValueError(f"expected a {'split name' if name == 'split' else 'topic name'}, got {value!r}")
         return value
+    if name in _FOLDERS and value is not None:
+        if not isinstance(value, str | os.PathLike) or not str(value):
+            raise ValueError(f"expected a folder path, got {value!r}")
+        return value
     if name == "intrinsics":
+        if isinstance(value, str):  # the string form of a spec: intrinsics=fx,fy,cx,cy,width,height
+            value = _intrinsics_text(value)
+        if isinstance(value, list | tuple):
+            if len(value) != len(INTRINSICS_KEYS):
+                raise ValueError(f"expected {INTRINSICS_FORM}, got {len(value)} values {list(value)!r}")
+            value = dict(zip(INTRINSICS_KEYS, value, strict=True))
         if isinstance(value, dict):
             return _intrinsics(value)
         if value is not None and not isinstance(value, Intrinsics):
-            raise ValueError(f"expected {{fx, fy, cx, cy, width, height}}, got {value!r}")
+            raise ValueError(f"expected {INTRINSICS_FORM} or {{fx, fy, cx, cy, width, height}}, got {value!r}")
     if name == "odometry_noise":
         if isinstance(value, dict):
             return _odometry_noise(value)
@@ -159,11 +202,25 @@ def _intrinsics_or_none(seq: Sequence) -> dict | None:
         return None
 
 
+def odometry_gap_rows(seq: Sequence) -> list[dict]:
+    """The sequence's odometry gaps as rows for ``reloc info``: frames and seconds (first, last) and duration."""
+    stamps = seq.timestamps_N
+    rows = []
+    for a, b in seq.odometry_gaps:
+        # The gap lasts from the last frame that had odometry (a - 1) to the last frame without it (b).
+        rows.append({"frames": [int(a), int(b)], "seconds": [round(float(stamps[a]), 3), round(float(stamps[b]), 3)],
+                     "duration_s": round(float(stamps[b] - stamps[max(a - 1, 0)]), 3)})
+    return rows
+
+
 def summarize(seq: Sequence) -> dict:
-    """Facts about a sequence for ``reloc info``: format, size, timing, calibration, trajectory, extras."""
-    poses = seq.poses_N44
+    """Facts about a sequence for ``reloc info``: format, size, timing, calibration, ground truth, odometry
+    gaps, trajectory, extras. Trajectory figures use the frames that have ground truth (None without any)."""
+    has_gt = seq.has_ground_truth_N
+    poses = seq.poses_N44[has_gt]
     stamps = seq.timestamps_N
     dt = np.diff(stamps)
+    extras = seq.info()
     return {
         "name": seq.name,
         "format": seq.format,
@@ -171,7 +228,9 @@ def summarize(seq: Sequence) -> dict:
         "duration_s": float(stamps[-1] - stamps[0]) if len(stamps) else 0.0,
         "rate_hz": float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else None,
         "intrinsics": _intrinsics_or_none(seq),
-        "trajectory_length_m": trajectory_length_m(poses),
+        "ground_truth": ground_truth_summary(seq),
+        "odometry_gaps": extras.pop("odometry_gaps", None) or odometry_gap_rows(seq),
+        "trajectory_length_m": trajectory_length_m(poses) if len(poses) else None,
         "extent_m": np.round(np.ptp(poses[:, :3, 3], axis=0), 3).tolist() if len(poses) else None,
-        **{k: v for k, v in seq.info().items() if k not in ("name", "format")},
+        **{k: v for k, v in extras.items() if k not in ("name", "format", "ground_truth")},
     }
