@@ -11,7 +11,8 @@ model here trains on), with odometry from consecutive ground-truth poses plus th
 Then runs ``reloc.localization.pipeline.localize`` (default filter, 1000 samples per frame, the checkpoint's
 own sampling) with every ``--checkpoint NAME=CKPT`` on both bags, and prints and writes (``OUT/kitchen_bags.json``)
 per run: converged frame, ATE after convergence against the single-image median on the same frames, the
-localized fraction, the kidnappings found and the recovery frames.
+localized fraction, the kidnappings found and the recovery frames, and dead reckoning (the odometry integrated
+from the first ground-truth pose) beside the filter on every frame.
 
     .venv/bin/python benchmarks/kitchen_bags.py --checkpoint plain=runs/kitchen.pt synth=runs/kitchen_synth.pt \
         --out runs/kitchen_bags [--data ../shared/data/7scenes/redkitchen/seq-02]
@@ -37,7 +38,7 @@ from sequences.splice import SplicedSequence
 
 KEYS = ("converged_frame", "ate_rmse_m", "single_frame_median_translation_m", "median_translation_m",
         "median_rotation_deg", "single_frame_median_rotation_deg", "localized_fraction", "kidnap_frames_found",
-        "recovery_frames")
+        "recovery_frames", "dead_reckoning_ate_rmse_m", "dead_reckoning_final_error_m", "filter_ate_all_frames_m")
 
 
 def stretch(text: str) -> range:
@@ -83,7 +84,8 @@ def main() -> int:
                   f"(single-image median {m['single_frame_median_translation_m']:.3f} m), filter median "
                   f"{m['median_translation_m']:.3f} m / {m['median_rotation_deg']:.1f} deg, localized "
                   f"{m['localized_fraction']:.2f}, kidnappings found {m['kidnap_frames_found']}, recovery "
-                  f"{m['recovery_frames']}", flush=True)
+                  f"{m['recovery_frames']}; dead reckoning ATE {m['dead_reckoning_ate_rmse_m']:.3f} m against the "
+                  f"filter's {m['filter_ate_all_frames_m']:.3f} m on every frame", flush=True)
     with atomic_output(args.out / "kitchen_bags.json", overwrite=True) as tmp:
         tmp.write_text(json.dumps(report, indent=2, default=str) + "\n")
     print(f"wrote {args.out / 'kitchen_bags.json'}")

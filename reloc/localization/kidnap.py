@@ -44,6 +44,9 @@ def summarize_runs(metrics: list[dict]) -> dict:
     paired = [(m["ate_rmse_m"], s) for m, s in zip(metrics, single, strict=True)
               if m["ate_rmse_m"] is not None and s is not None]
     single = [s for s in single if s is not None]
+    # The odometry alone from the first ground-truth pose, over every frame (it cannot see the kidnapping).
+    dr = [(m["dead_reckoning_ate_rmse_m"], m["ground_truth_frames"]) for m in metrics
+          if m.get("dead_reckoning_ate_rmse_m") is not None]
     return {
         "converging_rate": float(np.mean([c is not None for c in conv])),
         "recovery_rate": float(np.mean([r is not None for r in rec])),
@@ -53,6 +56,8 @@ def summarize_runs(metrics: list[dict]) -> dict:
         "single_frame_median_translation_m": float(np.median(single)) if single else None,
         "median_run_ate_m": float(np.median([a for a, _ in paired])) if paired else None,
         "runs_ate_below_single_frame_median": float(np.mean([a < s for a, s in paired])) if paired else None,
+        "dead_reckoning_ate_rmse_m": math.sqrt(sum(a * a * k for a, k in dr) / sum(k for _, k in dr)) if dr else None,
+        "median_run_dead_reckoning_ate_m": float(np.median([a for a, _ in dr])) if dr else None,
         "convergence_frames": conv,
         "recovery_frames": rec,
     }
@@ -101,6 +106,9 @@ def format_table(result: dict) -> str:
                      f"{f(s['ate_rmse_m'], '.3f'):>8} {f(s.get('median_run_ate_m'), '.3f'):>10} "
                      f"{f(below, '.0%'):>13}")
     first, s = next(iter(result["proposals"].items()))
+    dr_ate, dr_median = s.get("dead_reckoning_ate_rmse_m"), s.get("median_run_dead_reckoning_ate_m")
+    lines.append(f"{'odometry':<10} {'dead reckoning from the first ground-truth pose, every frame:':>49} "
+                 f"{f(dr_ate, '.3f'):>22} {f(dr_median, '.3f'):>10}")
     lines.append(f"single-image median error after convergence ({first} runs, median over runs): "
                  f"{f(s.get('single_frame_median_translation_m'), '.3f')} m; 'runs < single': runs whose ATE is "
                  "below their own single-image median")
