@@ -6,6 +6,16 @@ import argparse
 from pathlib import Path
 
 
+def _name_arg(text: str) -> tuple[str, str]:
+    from sequences.ros2_estimate import EstimateTopics
+
+    key, sep, value = text.partition("=")
+    keys = list(EstimateTopics.__dataclass_fields__)
+    if not sep or key not in keys or not value:
+        raise argparse.ArgumentTypeError(f"expected KEY=NAME with KEY one of {', '.join(keys)}, got {text!r}")
+    return key, value
+
+
 def add_parser(sub) -> argparse.ArgumentParser:
     from reloc.cli.args import (
         add_overwrite_arg,
@@ -26,6 +36,19 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, default=None, help="write the metrics JSON here")
     p.add_argument("--tum", type=Path, default=None, help="write the estimated trajectory (TUM format) here")
     p.add_argument("--figure", type=Path, default=None, help="write the summary figure (PNG) here")
+    p.add_argument("--bag", type=Path, default=None, metavar="OUT.mcap",
+                   help="write the estimate as ROS 2 messages, as nav2's AMCL publishes them: "
+                        "PoseWithCovarianceStamped on /amcl_pose, the particles as a PoseArray on /particlecloud, "
+                        "map -> odom on /tf, the estimated nav_msgs/Path on /localization/path; stamped with "
+                        "each image's stamp")
+    p.add_argument("--bag-with-input", action="store_true",
+                   help="with --bag and an MCAP --sequence: copy the input bag's messages in too, so that one file "
+                        "opens in Foxglove with camera, odometry and estimate together")
+    p.add_argument("--bag-name", type=_name_arg, action="append", default=[], metavar="KEY=NAME",
+                   help="a topic or frame name of --bag (keys: pose, particles, tf, path, map_frame, odom_frame, "
+                        "base_frame; defaults nav2's); repeatable")
+    p.add_argument("--bag-particles", type=positive_int, default=500, metavar="N",
+                   help="particles per PoseArray (decimated by their weights; default 500)")
     p.add_argument("--particles", type=particle_count, default=None, help="N (default: --filter-config's, else 2000)")
     p.add_argument("--filter-config", type=Path, default=None,
                    help="YAML of FilterConfig overrides (e.g. outlier_weight: 0.15); --particles and --injection win")
@@ -50,13 +73,18 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     from reloc.cli.args import check_filter_resources, check_importance_flag, filter_config, output_set
+    from reloc.errors import InputError
     from reloc.localization.pipeline import config_path_of
 
     fcfg = filter_config(args, injection=args.injection)
     check_importance_flag(args)
     check_filter_resources(args, fcfg, checkpoint_samples=args.checkpoint != "oracle")
+    if (args.bag_with_input or args.bag_name) and args.bag is None:
+        raise InputError("--bag-with-input and --bag-name go with --bag OUT.mcap")
+    if args.bag_with_input and not _is_mcap_spec(args.sequence):
+        raise InputError(f"--bag-with-input: --sequence {args.sequence} is not an MCAP bag (nothing to copy)")
     outputs = output_set(args, {"--rrd": args.rrd, "--json": args.json, "--json (config)": config_path_of(args.json),
-                                "--tum": args.tum, "--figure": args.figure},
+                                "--tum": args.tum, "--figure": args.figure, "--bag": args.bag},
                          {"--checkpoint": args.checkpoint, "--sequence": args.sequence,
                           "--filter-config": args.filter_config}, labels={"--json (config)": "--json"})
     with outputs:
@@ -64,6 +92,28 @@ def run(args) -> int:
         outputs.commit()
     print_summary(metrics)
     return 0
+
+
+def _is_mcap_spec(spec: str) -> bool:
+    from sequences.mcap_bag import is_mcap
+
+    path = Path(spec) if Path(spec).exists() else Path(str(spec).partition("?")[0])
+    return path.exists() and is_mcap(path)
+
+
+def _bag_writer(args, outputs, seq):
+    """The --bag writer (a do-nothing context without --bag), the input bag's messages copied in when asked."""
+    import contextlib
+
+    from sequences.ros2_estimate import EstimateBagWriter, EstimateTopics
+
+    if "--bag" not in outputs:
+        return contextlib.nullcontext(None)
+    writer = EstimateBagWriter(outputs.tmp("--bag"), topics=EstimateTopics(**dict(args.bag_name)),
+                               max_particles=args.bag_particles, path_every=30, overwrite=True, rng_seed=args.seed)
+    if args.bag_with_input:  # the bag the sequence reads (a frames=A:B view reads its source's)
+        writer.copy_from(getattr(seq, "path", None) or seq.src.path)
+    return writer
 
 
 def _run(args, fcfg, outputs) -> dict:
@@ -84,10 +134,10 @@ def _run(args, fcfg, outputs) -> dict:
     recorder = make_recorder(outputs.tmp("--rrd") if "--rrd" in outputs else None, connect=args.connect,
                              serve=args.serve, recording_name=seq.name, label=f"--rrd {args.rrd}",
                              config=recording_config_from_args(args))
-    with recorder:
+    with recorder, _bag_writer(args, outputs, seq) as bag:
         log_scene(recorder, seq)
         result = localize(seq, samples, cfg, recorder=recorder, progress=not args.no_progress,
-                          max_frames=args.frames)
+                          max_frames=args.frames, estimate_sink=bag)
         recorder.wait_while_serving()
     write_outputs(result, cfg, outputs, extra_config={"checkpoint": args.checkpoint, "sequence": args.sequence},
                   checkpoint=args.checkpoint)

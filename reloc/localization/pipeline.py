@@ -235,8 +235,10 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
 
     Ground truth is optional: frames without it are localized as the others, and the metrics that need it use
     the frames that have it (``ground_truth_frames``; absent with ``metrics_absent`` saying why when none has).
-    ``estimate_sink``: an object with ``write(stamp_ns, T_map_base, cov_6x6, particles_R_N33, particles_t_N3,
-    weights_N, T_odom_base)`` called once per frame (e.g. ``sequences.ros2_estimate.EstimateBagWriter``).
+    ``estimate_sink``: an object with ``write(stamp_ns, T_map_base, cov_6x6, (particles_R_N33, particles_t_N3),
+    weights_N, T_odom_base)`` called once per frame (``sequences.ros2_estimate.EstimateBagWriter``); the odometry
+    pose is the reader's own (``frame.flags["T_odom_cam"]``, a bag's /odom) or else the increments composed from
+    the first frame, None where a frame has no odometry.
     """
     import time
 
@@ -340,7 +342,7 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
                 T_odom_now = T_odom = T_odom @ frame.T_prev_cur
             else:
                 T_odom_now = None if i > 0 else T_odom
-            estimate_sink.write(int(round(frame.timestamp * 1e9)), res.estimate.T_world_cam, cov, ps.R_N33, ps.t_N3,
+            estimate_sink.write(int(round(frame.timestamp * 1e9)), res.estimate.T_world_cam, cov, (ps.R_N33, ps.t_N3),
                                 weights, T_odom_now)
         recorder.log_frame(FrameLog(
             index=i, timestamp=frame.timestamp, image=frame.image, intrinsics=frame.intrinsics,
