@@ -19,19 +19,35 @@ camera pose. For bags whose odometry and ground truth describe a robot base othe
 pass ``T_base_cam`` (the camera in the base frame) and poses become ``T_x_base @ T_base_cam``.
 
 Reading: every image message is one frame, stamped with its ``header.stamp`` (log time when stamps are
-unset). Ground truth and odometry are matched to each image stamp by interpolation (linear in
-translation, slerp in rotation) between the bracketing messages, each at most ``max_time_gap_s`` away;
-at the ends the nearest message within ``max_time_gap_s`` is used. Images with no ground truth that
-close are dropped (counted in ``info()``); frames without odometry that close get
-``T_prev_cur = None``. Increments: ``T_prev_cur = inv(T_odom_prev) @ T_odom_cur``. A bag without an
-odometry topic gets odometry derived from ground truth plus noise, as the datasets do. Depth is not
-interpolated: each frame gets the depth message nearest its stamp, if one is at most ``depth_max_gap_s``
-away, else ``depth_m = None``; depth pixels are converted only when a frame is loaded.
+unset), in stamp order whatever order the messages were logged in. Ground truth and odometry are sorted by
+stamp too and matched to each image stamp by interpolation (linear in translation, slerp in rotation) between
+the bracketing messages, each at most ``max_time_gap_s`` away; at the ends the nearest message within
+``max_time_gap_s`` is used.
 
-Writing (``write_mcap``): per frame a CameraInfo, an image, a PoseStamped, (when the frame has
-odometry) an Odometry and (when it has ``depth_m``) a depth Image, all stamped ``round(timestamp * 1e9)``
-ns. Things ROS has no message for go in an MCAP metadata record named "cvae-reloc" (name, kidnapped
-frames, odometry gaps, source info) and the true modes, when known, in an attachment "true_modes.npz".
+- Ground truth is optional (a robot's own recording has none): a frame without a ground-truth message that
+  close keeps its place with ``T_world_cam = None`` (a NaN row of ``poses_N44``); ``info()`` says how many
+  frames have it. A ``ground_truth_topic`` named explicitly must exist.
+- Odometry: ``T_prev_cur = inv(T_odom_prev) @ T_odom_cur``. A frame with no odometry message that close
+  gets ``T_prev_cur = None`` and ``flags["odometry_gap"] = True``; the first frame after such a gap gets the
+  motion since the LAST frame that had odometry, ``inv(T_odom[k]) @ T_odom[i]``, with
+  ``flags["odometry_from"] = k``: a stall loses no motion. ``odometry_gaps`` lists the runs of frames after
+  the first whose ``T_prev_cur`` is None, and ``info()`` gives their times. A bag without an odometry topic
+  gets odometry derived from ground truth plus noise, as the datasets do, between consecutive frames that
+  have ground truth (the same ``odometry_from`` rule across frames without); a bag with neither has none.
+- Depth is not interpolated: each frame gets the depth message nearest its stamp, if one is at most
+  ``depth_max_gap_s`` away, else ``depth_m = None``; depth pixels are converted only when a frame is loaded.
+- Damaged files (a recorder that lost power, a bad disk) are read as far as they are readable: the file is
+  read record by record without trusting its summary or footer (``_BagFile``). A file cut short is read up
+  to its last complete record, with one ``TruncatedBagWarning`` saying where it ends and how many frames
+  were read; a chunk that fails its CRC or does not decompress is skipped with one ``CorruptChunkWarning``
+  naming its byte offset and the messages lost. ``info()["damage"]`` repeats both.
+
+Writing (``write_mcap``): per frame a CameraInfo, an image, (when the frame has ground truth) a PoseStamped,
+(once some frame has odometry) an Odometry and (when it has ``depth_m``) a depth Image, all stamped
+``round(timestamp * 1e9)`` ns. Things ROS has no message for go in an MCAP metadata record named
+"cvae-reloc" (name, kidnapped frames, odometry gaps and the frames an increment starts from after one,
+source info) and the true modes, when known, in an attachment "true_modes.npz". The Odometry of a frame in a
+gap repeats the last pose (other tools see a continuous /odom); the metadata says it is a gap.
 Schemas carry complete ros2msg definitions (every dependency in a ``MSG:`` block), so any ROS 2 MCAP tool
 decodes the file.
 """
@@ -40,12 +56,28 @@ from __future__ import annotations
 
 import io
 import json
+import struct
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError, UnsupportedCompressionError
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+)
+from mcap.stream_reader import CRCValidationError, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as Ros2Writer
 from scipy.spatial.transform import Rotation
@@ -63,10 +95,15 @@ from ._common import (
     unpack_modes,
 )
 from .atomic import atomic_output
-from .base import Frame, Intrinsics, Sequence
+from .base import Frame, Intrinsics, Sequence, ground_truth_summary
 from .errors import FormatError, MissingDataError, SequenceError
 from .geometry import check_pose, check_quat, invert_T, make_T
 from .odometry import OdometryNoise, odometry_from_poses
+
+try:  # mcap decompresses zstd chunks with it (an optional dependency of mcap's)
+    from zstandard import ZstdError
+except ImportError:  # pragma: no cover - then a zstd chunk is an unsupported compression, not damage
+    ZstdError = McapError
 
 META_NAME = "cvae-reloc"
 META_VERSION = "1"
@@ -96,6 +133,14 @@ MSGDEFS = {
     "geometry_msgs/TwistWithCovariance": "geometry_msgs/Twist twist\nfloat64[36] covariance",
     "nav_msgs/Odometry": ("std_msgs/Header header\nstring child_frame_id\n"
                           "geometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist"),
+    # What a localizer publishes (nav2 AMCL): the estimate, the particle cloud, map -> odom, the path.
+    "geometry_msgs/PoseWithCovarianceStamped": "std_msgs/Header header\ngeometry_msgs/PoseWithCovariance pose",
+    "geometry_msgs/PoseArray": "std_msgs/Header header\ngeometry_msgs/Pose[] poses",
+    "geometry_msgs/Transform": "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation",
+    "geometry_msgs/TransformStamped": ("std_msgs/Header header\nstring child_frame_id\n"
+                                       "geometry_msgs/Transform transform"),
+    "tf2_msgs/TFMessage": "geometry_msgs/TransformStamped[] transforms",
+    "nav_msgs/Path": "std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses",
 }
 PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
               "uint32", "int64", "uint64", "string", "wstring"}
@@ -150,6 +195,8 @@ DEPTH_TOPICS = ("/camera/depth/image_raw", "/camera/aligned_depth_to_color/image
                 "/camera/depth_registered/image_rect", "/camera/depth/image_rect_raw",
                 "/camera/camera/depth/image_rect_raw", "/depth/image_rect_raw", "/depth/image_raw",
                 "/depth_to_rgb/image_raw", "/stereo/depth")
+# PoseStamped topics that are never ground truth: goals sent from rviz / nav2.
+GOAL_TOPICS = ("/goal_pose", "/move_base_simple/goal")
 DEPTH_ENCODINGS = ("16UC1", "32FC1")  # millimetres as uint16, metres as float32; 0 (or NaN for 32FC1) = none
 
 
@@ -190,16 +237,6 @@ def nearest_within(stamps_M: np.ndarray, query_N: np.ndarray, max_gap: int) -> n
     d_before, d_after = np.abs(query_N - stamps_M[before]), np.abs(stamps_M[after] - query_N)
     best = np.where(d_after < d_before, after, before)
     return np.where(np.minimum(d_before, d_after) <= max_gap, best, -1)
-
-
-def _log_time_keys(log_times: list[int]) -> list[tuple[int, int]]:
-    """A key per message: (log time, its rank among the messages of that log time, in file order)."""
-    seen: dict[int, int] = {}
-    keys = []
-    for lt in log_times:
-        keys.append((int(lt), seen.get(lt, 0)))
-        seen[lt] = seen.get(lt, 0) + 1
-    return keys
 
 
 def interpolate_poses(stamps_M: np.ndarray, poses_M44: np.ndarray, query_N: np.ndarray,
@@ -283,7 +320,9 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
     K = [intr.fx, 0.0, intr.cx, 0.0, intr.fy, intr.cy, 0.0, 0.0, 1.0]
     P = [intr.fx, 0.0, intr.cx, 0.0, 0.0, intr.fy, intr.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
     kidnapped, gaps, modes = [], [], []
+    odometry_from: dict[str, int] = {}  # frame -> the earlier frame its increment starts from (after a gap)
     T_odom_cam = np.eye(4)  # the odometry frame starts at the first camera pose
+    T_odom_N: list[np.ndarray] = []  # per frame written
     has_odometry = False
     pending_odometry: list[tuple[int, np.ndarray]] = []
     depth_frames = 0
@@ -291,7 +330,7 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
         writer = Ros2Writer(stream)
         image_type = "sensor_msgs/Image" if image_format == "raw" else "sensor_msgs/CompressedImage"
         schemas = {t: writer.register_msgdef(full_name(t), ros2msg_schema(t)) for t in (
-            image_type, "sensor_msgs/CameraInfo", "geometry_msgs/PoseStamped", "nav_msgs/Odometry")}
+            image_type, "sensor_msgs/CameraInfo", "nav_msgs/Odometry")}
         for i, frame in enumerate(tqdm(seq, total=n, desc=f"writing {path.name}", unit="frame",
                                        disable=not progress)):
             check_image(frame.image, intr, f"{seq.name} frame {i}")
@@ -316,14 +355,25 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
                                                                           ros2msg_schema("sensor_msgs/Image"))
                 writer.write_message(topics.depth, schemas["sensor_msgs/Image"], depth, log_time=ns)
                 depth_frames += 1
-            writer.write_message(topics.ground_truth, schemas["geometry_msgs/PoseStamped"], {
-                "header": {"stamp": _stamp(ns), "frame_id": WORLD_FRAME},
-                "pose": _pose_msg(frame.T_world_cam)}, log_time=ns)
+            # A frame without ground truth gets no PoseStamped (a sequence without any: no topic, no schema).
+            if frame.T_world_cam is not None and np.all(np.isfinite(frame.T_world_cam)):
+                if "geometry_msgs/PoseStamped" not in schemas:
+                    schemas["geometry_msgs/PoseStamped"] = writer.register_msgdef(
+                        full_name("geometry_msgs/PoseStamped"), ros2msg_schema("geometry_msgs/PoseStamped"))
+                writer.write_message(topics.ground_truth, schemas["geometry_msgs/PoseStamped"], {
+                    "header": {"stamp": _stamp(ns), "frame_id": WORLD_FRAME},
+                    "pose": _pose_msg(frame.T_world_cam)}, log_time=ns)
             if frame.T_prev_cur is not None:
-                T_odom_cam = T_odom_cam @ frame.T_prev_cur
+                # After an odometry gap the increment may start before the previous frame (flags["odometry_from"]).
+                start = frame.flags.get("odometry_from", i - 1)
+                start = start if isinstance(start, int | np.integer) and 0 <= start < i else i - 1
+                if start != i - 1:
+                    odometry_from[str(i)] = int(start)
+                T_odom_cam = (T_odom_N[start] if i > 0 else T_odom_cam) @ frame.T_prev_cur
                 has_odometry = True
             elif i > 0:
                 gaps.append(i)
+            T_odom_N.append(T_odom_cam.copy())
             modes.append(frame.true_modes_N44)
             kidnapped.append(bool(frame.kidnapped))
             # Odometry is published for every frame (a gap repeats the last pose, and the metadata lists
@@ -342,6 +392,7 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
             **({"depth_topic": topics.depth, "depth_encoding": depth_encoding} if depth_frames else {}),
             "kidnapped_frames": json.dumps([i for i, k in enumerate(kidnapped) if k]),
             "odometry_gaps": json.dumps(gaps if has_odometry else []),
+            "odometry_from": json.dumps(odometry_from if has_odometry else {}),
             "conventions": "ground truth = T_world_cam (OpenCV/optical camera axes); odometry = cumulative "
                            "camera pose in frame odom (base = camera), identity at the first frame",
             "source": json.dumps(json_safe(seq.info())), "metadata": json.dumps(json_safe(metadata or {}))})
@@ -354,16 +405,292 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
     return path
 
 
-# ---- reading -------------------------------------------------------------------------------------------
-def _open_reader(path: Path, stream):
+# ---- reading: the file, record by record ---------------------------------------------------------------
+MAGIC = b"\x89MCAP0\r\n"
+_FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
+_OPCODES = {int(op) for op in Opcode}
+# What a damaged chunk raises while it is decompressed, CRC-checked and split into records.
+_CHUNK_ERRORS = (McapError, ValueError, struct.error, RuntimeError, EOFError, ZstdError)
+
+
+class DamagedBagWarning(UserWarning):
+    """A bag is damaged: what could be read is used, and the warning says what was lost."""
+
+
+class TruncatedBagWarning(DamagedBagWarning):
+    """The bag ends early (a recorder that lost power): it is read up to its last complete record."""
+
+
+class CorruptChunkWarning(DamagedBagWarning):
+    """A chunk fails its CRC or does not decompress: it is skipped and the rest of the bag is read."""
+
+
+class _Loc(NamedTuple):
+    """Where a message lies in the file, so that it can be read again without keeping its bytes."""
+
+    offset: int  # byte offset of its record: the chunk that holds it, or the message record itself
+    slot: int  # its place among the chunk's records (as breakup_chunk lists them); -1: not in a chunk
+
+
+@dataclass
+class _BadChunk:
+    offset: int  # byte offset of the chunk record
+    reason: str
+    lost: dict[int, int] | None = None  # messages per channel id, from the message indexes after it; None: unknown
+
+
+class _Window:
+    """The next ``length`` bytes of a stream: a record's fields can never read past the record's end."""
+
+    def __init__(self, stream, length: int):
+        self._stream, self._left = stream, length
+
+    def read(self, n: int) -> bytes:
+        data = self._stream.read(min(n, self._left))
+        self._left -= len(data)
+        return data
+
+
+def _parse(opcode: int, rds: ReadDataStream, length: int):
+    """The record of ``opcode`` (its body in ``rds``); an attachment gives only its name (its data stays on disk)."""
+    if opcode == Opcode.CHUNK:
+        return Chunk.read(rds)
+    if opcode == Opcode.MESSAGE:
+        if length < 22:
+            raise ValueError(f"{length} bytes cannot hold a message header")
+        return Message.read(rds, length)
+    if opcode == Opcode.SCHEMA:
+        return Schema.read(rds)
+    if opcode == Opcode.CHANNEL:
+        return Channel.read(rds)
+    if opcode == Opcode.MESSAGE_INDEX:
+        return MessageIndex.read(rds)
+    if opcode == Opcode.METADATA:
+        return Metadata.read(rds)
+    if opcode == Opcode.ATTACHMENT:
+        rds.read8(), rds.read8()  # log time, create time
+        return rds.read_prefixed_string()
+    return None  # header, summary records, private records: not needed
+
+
+def _chunk_records(path: Path, offset: int, chunk: Chunk) -> list:
+    """A chunk's records, decompressed and CRC-checked (raises what ``_CHUNK_ERRORS`` lists when damaged)."""
     try:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        summary = reader.get_summary()
-    except (McapError, ValueError, OSError, EOFError, StopIteration) as exc:
-        raise FormatError(path, f"not a readable MCAP file ({type(exc).__name__}: {exc})") from None
-    if summary is None:
-        raise FormatError(path, "has no summary section (an unfinished recording? try `mcap recover`)")
-    return reader, summary
+        return breakup_chunk(chunk, validate_crc=True)
+    except UnsupportedCompressionError:
+        # Not damage: this machine lacks the decompressor.
+        raise FormatError(path, f"the chunk at byte {offset} is {chunk.compression}-compressed and the Python package "
+                          f"for {chunk.compression} is not installed") from None
+
+
+def _damage_reason(exc: Exception) -> str:
+    if isinstance(exc, CRCValidationError):
+        return f"CRC mismatch: its data gives {exc.actual:#010x}, the chunk records {exc.expected:#010x}"
+    return f"{type(exc).__name__}: {exc}"
+
+
+class _BagFile:
+    """An MCAP file read record by record, the way a recovery tool reads it: nothing relies on its index.
+
+    ``scan`` reads the data section in file order (chunks decompressed and CRC-checked), stops at the first
+    record that is incomplete or invalid (a file cut short), and skips a damaged chunk. ``read`` reads chosen
+    messages again from the byte offsets of their records (``_Loc``), one chunk at a time: opening a long bag
+    keeps no image bytes in memory, and loading one frame decompresses one chunk, as the summary-indexed
+    reader did. A readable summary only tells the channels up front; without one, a first scan finds them.
+    """
+
+    def __init__(self, path: Path, stream):
+        self.path = path
+        self.size = stream.seek(0, io.SEEK_END)
+        stream.seek(0)
+        if stream.read(len(MAGIC)) != MAGIC:
+            raise FormatError(path, "not a readable MCAP file (it does not begin with the MCAP magic bytes)")
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.metadata: dict[str, dict] = {}  # name -> its key-value pairs
+        self.attachments: dict[str, int] = {}  # name -> byte offset of its record
+        self.summary = self._read_summary(stream)  # "ok", "none" (a valid file without one), "missing", "unreadable"
+        self._decoders: dict[int, object] = {}
+        self._reset()
+
+    def _reset(self):
+        self.counts: dict[str, int] = {}  # messages per topic, in the readable part
+        self.bad_chunks: list[_BadChunk] = []
+        self.orphans = 0  # messages whose channel record was lost (in a damaged chunk)
+        self.complete = False  # the data section's end was reached
+        self.data_end = len(MAGIC)  # where the readable records end
+        self.stop_reason = ""
+
+    @property
+    def channels_known(self) -> bool:
+        return self.summary == "ok"
+
+    def _read_summary(self, stream) -> str:
+        """Seeds the schemas, channels, metadata and attachments from the summary section, if the file ends
+        with a footer (the data section holds them all too: ``scan`` finds them where there is no summary)."""
+        tail_at = self.size - _FOOTER_BYTES - len(MAGIC)
+        if tail_at < len(MAGIC):
+            return "missing"
+        stream.seek(tail_at)
+        tail = stream.read(_FOOTER_BYTES + len(MAGIC))
+        opcode, length, summary_start = struct.unpack_from("<BQQ", tail)
+        if tail[-len(MAGIC):] != MAGIC or opcode != Opcode.FOOTER or length != _FOOTER_BYTES - 9:
+            return "missing"
+        if summary_start == 0:
+            return "none"
+        schemas, channels, metadata, attachments, offset = {}, {}, {}, {}, summary_start
+        if not len(MAGIC) <= offset <= tail_at:
+            return "unreadable"
+        try:
+            while offset < tail_at:
+                stream.seek(offset)
+                opcode, length = struct.unpack("<BQ", stream.read(9))
+                if length > tail_at - offset - 9:
+                    return "unreadable"
+                body = ReadDataStream(_Window(stream, length))
+                if opcode == Opcode.SCHEMA:
+                    record = Schema.read(body)
+                    schemas[record.id] = record
+                elif opcode == Opcode.CHANNEL:
+                    record = Channel.read(body)
+                    channels[record.id] = record
+                elif opcode == Opcode.METADATA_INDEX:
+                    record = MetadataIndex.read(body)
+                    metadata[record.name] = record.offset
+                elif opcode == Opcode.ATTACHMENT_INDEX:
+                    record = AttachmentIndex.read(body)
+                    attachments.setdefault(record.name, record.offset)
+                offset += 9 + length
+            for name, at in metadata.items():
+                stream.seek(at)
+                opcode, length = struct.unpack("<BQ", stream.read(9))
+                if opcode != Opcode.METADATA or length > self.size - at - 9:
+                    return "unreadable"
+                metadata[name] = dict(Metadata.read(ReadDataStream(_Window(stream, length))).metadata)
+        except (McapError, ValueError, struct.error):
+            return "unreadable"
+        self.schemas.update(schemas)
+        self.channels.update(channels)
+        self.metadata.update(metadata)
+        self.attachments.update(attachments)
+        return "ok"
+
+    def scan(self, stream, topics: set | frozenset = frozenset()):
+        """Yields (channel, message, loc) of the messages on ``topics``, in file order; every record also updates
+        the channels, metadata, attachments, counts and damage found. Channel and schema records may repeat
+        (per chunk, in the summary): the last one read wins."""
+        self._reset()
+        offset, bad = len(MAGIC), None
+        while True:
+            stream.seek(offset)
+            head = stream.read(9)
+            if len(head) < 9:
+                self.stop_reason = "the file ends" if not head else "a record is cut short"
+                break
+            opcode, length = struct.unpack("<BQ", head)
+            if opcode not in _OPCODES and opcode < 0x80:  # 0x80 and up: private records, skipped
+                self.stop_reason = f"no record starts there (opcode {opcode:#04x})"
+                break
+            if length > self.size - offset - 9:
+                self.stop_reason = "a record is cut short"
+                break
+            try:
+                record = _parse(opcode, ReadDataStream(_Window(stream, length)), length)
+            except (McapError, ValueError, struct.error) as exc:
+                self.stop_reason = f"unreadable {Opcode(opcode).name.lower()} record ({exc})"
+                break
+            if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                self.complete, self.data_end = True, offset + 9 + length
+                return
+            if opcode == Opcode.MESSAGE_INDEX and bad is not None:  # the index of a damaged chunk: what it held
+                bad.lost = bad.lost or {}
+                bad.lost[record.channel_id] = bad.lost.get(record.channel_id, 0) + len(record.records)
+            elif opcode == Opcode.CHUNK:
+                try:
+                    records = _chunk_records(self.path, offset, record)
+                except _CHUNK_ERRORS as exc:
+                    bad = _BadChunk(offset, _damage_reason(exc))
+                    self.bad_chunks.append(bad)
+                else:
+                    bad = None
+                    for slot, r in enumerate(records):
+                        found = self._take(r, topics)
+                        if found is not None:
+                            yield found, r, _Loc(offset, slot)
+            else:
+                bad = None
+                if opcode == Opcode.METADATA:
+                    self.metadata[record.name] = dict(record.metadata)
+                elif opcode == Opcode.ATTACHMENT:
+                    self.attachments.setdefault(record, offset)
+                elif record is not None:
+                    found = self._take(record, topics)
+                    if found is not None:
+                        yield found, record, _Loc(offset, -1)
+            offset += 9 + length
+            self.data_end = offset
+
+    def _take(self, record, topics) -> Channel | None:
+        """Keeps a schema or channel; counts a message, and returns its channel when its topic is wanted."""
+        if isinstance(record, Schema):
+            self.schemas[record.id] = record
+        elif isinstance(record, Channel):
+            self.channels[record.id] = record
+        elif isinstance(record, Message):
+            channel = self.channels.get(record.channel_id)
+            if channel is None:
+                self.orphans += 1
+                return None
+            self.counts[channel.topic] = self.counts.get(channel.topic, 0) + 1
+            return channel if channel.topic in topics else None
+        return None
+
+    def topics(self) -> dict[str, str]:
+        """Topic -> message type ("pkg/Type"; "?" without a schema)."""
+        out = {}
+        for c in self.channels.values():
+            schema = self.schemas.get(c.schema_id)
+            out[c.topic] = _short(schema.name) if schema is not None else "?"
+        return out
+
+    def read(self, stream, locs):
+        """Yields (loc, channel, message) for ``locs`` (messages found by ``scan``), in file order."""
+        slots: dict[int, set[int]] = {}
+        for loc in locs:
+            slots.setdefault(loc.offset, set()).add(loc.slot)
+        for offset in sorted(slots):
+            try:
+                stream.seek(offset)
+                opcode, length = struct.unpack("<BQ", stream.read(9))
+                record = _parse(opcode, ReadDataStream(_Window(stream, length)), length)
+                records = _chunk_records(self.path, offset, record) if opcode == Opcode.CHUNK else [record]
+                found = [(slot, records[max(slot, 0)]) for slot in sorted(slots[offset])]
+                found = [(slot, self.channels[m.channel_id], m) for slot, m in found]
+            except (*_CHUNK_ERRORS, IndexError, KeyError, AttributeError) as exc:
+                raise FormatError(self.path, f"the record at byte {offset} no longer reads as it did ("
+                                  f"{_damage_reason(exc)}); was the file changed?") from None
+            for slot, channel, message in found:
+                yield _Loc(offset, slot), channel, message
+
+    def attachment(self, stream, name: str) -> Attachment | None:
+        offset = self.attachments.get(name)
+        if offset is None:
+            return None
+        stream.seek(offset)
+        _, length = struct.unpack("<BQ", stream.read(9))
+        return Attachment.read(ReadDataStream(_Window(stream, length)))
+
+    def decode(self, channel: Channel, message: Message):
+        decoder = self._decoders.get(channel.id)
+        if decoder is None:
+            decoder = DecoderFactory().decoder_for(channel.message_encoding, self.schemas.get(channel.schema_id))
+            if decoder is None:
+                raise McapError(f"no ros2msg schema for message encoding {channel.message_encoding!r}")
+            self._decoders[channel.id] = decoder
+        return decoder(message.data)
+
+    def __getstate__(self):  # decoders are generated code: rebuilt where the sequence is unpickled
+        return {**self.__dict__, "_decoders": {}}
 
 
 def is_mcap(path: Path) -> bool:
@@ -422,8 +749,46 @@ def _decode_depth(msg, path: Path, field: str) -> np.ndarray:
     return depth
 
 
+
+def _runs(indices) -> list[tuple[int, int]]:
+    """Sorted indices as runs of consecutive ones, (first, last) inclusive."""
+    runs: list[list[int]] = []
+    for i in indices:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return [(a, b) for a, b in runs]
+
+
+def odometry_increments(T_odom_N44: np.ndarray, has_N: np.ndarray, *, none_at=frozenset(),
+                        since: dict | None = None) -> tuple[list[np.ndarray | None], dict[int, int]]:
+    """``T_prev_cur`` per frame from cumulative odometry poses ``T_odom_N44``, where ``has_N`` (a pose exists).
+
+    A frame without a pose gets None; the next frame with one gets the motion since the last frame that had
+    one (``inv(T_odom[last]) @ T_odom[i]``), not since its previous frame: odometry lost in a stall is not
+    lost motion. Returns the increments and, for frames whose increment does not start at the previous frame,
+    the frame it starts from. ``none_at``: frames whose increment is None although they have a pose (a written
+    bag's gaps); ``since``: frame -> the frame its increment starts from, as a written bag records it.
+    """
+    out: list[np.ndarray | None] = [None] * len(T_odom_N44)
+    start_of: dict[int, int] = {}
+    last = None
+    for i in range(len(T_odom_N44)):
+        if not has_N[i]:
+            continue
+        if last is not None and i not in none_at:
+            j = (since or {}).get(i, last)
+            j = j if 0 <= j < i and has_N[j] else last
+            out[i] = invert_T(T_odom_N44[j]) @ T_odom_N44[i]
+            if j != i - 1:
+                start_of[i] = j
+        last = i
+    return out, start_of
+
+
 class McapSequence(Sequence):
-    """A ROS 2 MCAP bag (see the module doc for topics, matching and conventions).
+    """A ROS 2 MCAP bag (see the module doc for topics, matching, conventions and damaged files).
 
     Topic options default to the ``McapTopics`` names; a default name that is absent falls back to the
     one channel of the right type. An explicitly named topic must exist. ``intrinsics`` overrides (or
@@ -456,106 +821,176 @@ class McapSequence(Sequence):
         T_base_cam = None if T_base_cam is None else check_pose(np.asarray(T_base_cam, float), path,
                                                                 field="T_base_cam option")
         with open(path, "rb") as stream:
-            reader, summary = _open_reader(path, stream)
-            self._channels = {c.topic: _short(summary.schemas[c.schema_id].name) if c.schema_id else "?"
-                              for c in summary.channels.values()}
-            counts = summary.statistics.channel_message_counts if summary.statistics else {}
-            self._counts = {c.topic: int(counts.get(cid, 0)) for cid, c in summary.channels.items()}
-            meta = {}
-            for record in reader.iter_metadata():
-                if record.name == META_NAME:
-                    meta = dict(record.metadata)
-            self._meta = meta
-            wanted_image = image_topic or meta.get("image_topic")
-            topics = McapTopics()
-            # Depth images are images too: never the colour image unless named so.
-            not_colour = {t for t in self._channels if "depth" in t.lower()} | {depth_topic, meta.get("depth_topic")}
-            self.image_topic = self._resolve("image", image_topic, [wanted_image, COMPRESSED_TOPIC, RAW_TOPIC],
-                                             IMAGE_TYPES, required=True, exclude=not_colour)
-            self.ground_truth_topic = self._resolve("ground truth", ground_truth_topic, [topics.ground_truth],
-                                                    ("geometry_msgs/PoseStamped",), required=True)
-            self.camera_info_topic = self._resolve("camera info", camera_info_topic, [topics.camera_info],
-                                                   ("sensor_msgs/CameraInfo",), required=intrinsics is None)
-            self.odometry_topic = self._resolve("odometry", odometry_topic, [topics.odometry],
-                                                ("nav_msgs/Odometry",), required=False)
-            self.depth_topic = self._resolve_depth(depth_topic, meta.get("depth_topic"))
-            scan = [t for t in (self.image_topic, self.ground_truth_topic, self.camera_info_topic,
-                                self.odometry_topic, self.depth_topic) if t]
-            image_log, image_stamp, gt, odo, info_msg = [], [], [], [], None
-            depth_log, depth_stamp, self._depth_encoding = [], [], None
-            try:
-                for _schema, channel, message, msg in reader.iter_decoded_messages(topics=scan):
-                    t = channel.topic
-                    if t == self.image_topic:
-                        image_log.append(message.log_time)
-                        image_stamp.append(_header_ns(msg.header))
-                    elif t == self.ground_truth_topic:
-                        gt.append((_header_ns(msg.header), message.log_time,
-                                   _T_from_pose_msg(msg.pose, path, f"{t}[{len(gt)}].pose")))
-                    elif t == self.odometry_topic:
-                        odo.append((_header_ns(msg.header), message.log_time,
-                                    _T_from_pose_msg(msg.pose.pose, path, f"{t}[{len(odo)}].pose.pose")))
-                    elif t == self.depth_topic:
-                        # Only where and when: the pixels are converted when a frame is loaded.
-                        depth_log.append(message.log_time)
-                        depth_stamp.append(_header_ns(msg.header))
-                        self._depth_encoding = self._depth_encoding or str(msg.encoding)
-                    elif t == self.camera_info_topic and info_msg is None:
-                        info_msg = msg
-            except (McapError, ValueError, IndexError, EOFError) as exc:
-                raise FormatError(path, f"cannot decode messages ({type(exc).__name__}: {exc})") from None
-        if not image_log:
+            bag = self._bag = _BagFile(path, stream)
+            if not bag.channels_known:
+                for _ in bag.scan(stream):  # no summary to list the channels: they are in the data section
+                    pass
+                if not bag.complete and not bag.counts:
+                    raise FormatError(path, f"truncated at byte {bag.data_end} of {bag.size} ({bag.stop_reason}) "
+                                      "before any complete message: nothing to read")
+            self._channels = bag.topics()
+            meta = self._meta = dict(bag.metadata.get(META_NAME, {}))
+            self._resolve_topics(image_topic, camera_info_topic, odometry_topic, ground_truth_topic, depth_topic,
+                                 intrinsics is None)
+            scan = {t for t in (self.image_topic, self.ground_truth_topic, self.camera_info_topic,
+                                self.odometry_topic, self.depth_topic) if t}
+            images, depth, gt, odo, info_msg = [], [], [], [], None  # images, depth: (loc, log time, stamp)
+            self._depth_encoding = None
+            for channel, message, loc in bag.scan(stream, scan):
+                t = channel.topic
+                if t == self.camera_info_topic and info_msg is not None:
+                    continue  # only the first CameraInfo is used: the others need no decoding
+                msg = self._decode(channel, message)
+                if t == self.image_topic:
+                    images.append((loc, message.log_time, _header_ns(msg.header)))
+                elif t == self.ground_truth_topic:
+                    gt.append((_header_ns(msg.header), message.log_time,
+                               _T_from_pose_msg(msg.pose, path, f"{t}[{len(gt)}].pose")))
+                elif t == self.odometry_topic:
+                    odo.append((_header_ns(msg.header), message.log_time,
+                                _T_from_pose_msg(msg.pose.pose, path, f"{t}[{len(odo)}].pose.pose")))
+                elif t == self.depth_topic:
+                    # Only where and when: the pixels are converted when a frame is loaded.
+                    depth.append((loc, message.log_time, _header_ns(msg.header)))
+                    self._depth_encoding = self._depth_encoding or str(msg.encoding)
+                elif t == self.camera_info_topic:
+                    info_msg = msg
+        self._counts = bag.counts
+        if not images:
             raise MissingDataError(f"{path}: topic {self.image_topic} has no messages")
         self.distortion: dict | None = None
         if intrinsics is None:
             intrinsics = self._intrinsics_from(info_msg)
         self._intrinsics = intrinsics
 
-        # Frame time: header stamps, unless the recorder left them all unset.
-        stamps = np.array(image_stamp if any(image_stamp) else image_log, dtype=np.int64)
-        # Several images may share a log time: key each by (log time, its rank among those in file order).
-        keys = _log_time_keys(image_log)
-        order = np.argsort(stamps, kind="stable")
-        stamps = stamps[order]
+        # Frame time: header stamps, unless the recorder left them all unset. Every image is a frame.
+        locs, log_times, header_stamps = zip(*images, strict=True)
+        stamps = np.array(header_stamps if any(header_stamps) else log_times, dtype=np.int64)
+        order = np.argsort(stamps, kind="stable")  # stamp order; ties in file order
+        self._stamps_ns = stamps[order]
+        self._image_locs = [locs[k] for k in order]
+        n = len(order)
         max_gap = int(max_time_gap_s * 1e9)
+
+        # The metadata's per-frame lists (by index) hold for the frames written: all of them, or the first n of a
+        # file cut short; not once a damaged chunk lost frames in the middle.
+        n_written = int(meta["n_frames"]) if meta.get("n_frames", "").isdigit() else -1
+        fits = n == n_written or (not bag.complete and not bag.bad_chunks and not bag.orphans and n < n_written)
 
         gt_stamps, gt_poses = self._track(gt)
         if T_base_cam is not None:
             gt_poses = gt_poses @ T_base_cam
-        poses, valid = interpolate_poses(gt_stamps, gt_poses, stamps, max_gap)
-        if not valid.any():
-            raise MissingDataError(f"{path}: no image on {self.image_topic} has a {self.ground_truth_topic} "
-                                   f"message within {max_time_gap_s} s")
-        self.dropped_without_ground_truth = int((~valid).sum())
-        self._stamps_ns, self._poses = stamps[valid], poses[valid]
-        self._image_keys = [keys[k] for k, ok in zip(order, valid, strict=True) if ok]
-        n = len(self._poses)
+        # A bag we wrote has each frame's ground truth at the frame's own stamp, or none: nothing to interpolate.
+        gt_gap = 0 if meta.get("version") == META_VERSION else max_gap
+        poses, has_gt = interpolate_poses(gt_stamps, gt_poses, self._stamps_ns, gt_gap)
+        poses[~has_gt] = np.nan  # no ground truth within max_time_gap_s: the frame stays, its pose unknown
+        self._poses = poses
+        kidnapped = set(json.loads(meta.get("kidnapped_frames", "[]"))) if fits else set()
+        self._kidnapped = np.array([i in kidnapped for i in range(n)], dtype=bool)
+        self._odometry, self._odometry_from, has_odometry = self._odometry_track(
+            odo, T_base_cam, max_gap, meta if fits else {}, odometry_noise, odometry_seed)
+        self._gaps = _runs(i for i in range(1, n) if self._odometry[i] is None) if has_odometry else []
+        self._modes = self._read_modes(n_written)[:n] if fits else [None] * n
+        self.depth_max_gap_s = depth_max_gap_s
+        self._depth_locs = self._pair_depth(depth, round(depth_max_gap_s * 1e9))
+        self.name = meta.get("name") or path.stem
+        self._damage = self._report_damage(bag)
 
-        kidnapped = set(json.loads(meta.get("kidnapped_frames", "[]")))
-        self._kidnapped = np.array([i in kidnapped for i in range(n)], dtype=bool) if n == len(image_log) \
-            else np.zeros(n, dtype=bool)
+    # -- opening --
+    def _resolve_topics(self, image_topic, camera_info_topic, odometry_topic, ground_truth_topic, depth_topic,
+                        need_camera_info: bool):
+        meta, topics = self._meta, McapTopics()
+        wanted_image = image_topic or meta.get("image_topic")
+        # Depth images are images too: never the colour image unless named so.
+        not_colour = {t for t in self._channels if "depth" in t.lower()} | {depth_topic, meta.get("depth_topic")}
+        self.image_topic = self._resolve("image", image_topic, [wanted_image, COMPRESSED_TOPIC, RAW_TOPIC],
+                                         IMAGE_TYPES, required=True, exclude=not_colour)
+        # Optional: a robot's own recording has none. Goals sent from rviz / nav2 are PoseStamped too.
+        self.ground_truth_topic = self._resolve("ground truth", ground_truth_topic, [topics.ground_truth],
+                                                ("geometry_msgs/PoseStamped",), required=False,
+                                                exclude=set(GOAL_TOPICS))
+        self.camera_info_topic = self._resolve("camera info", camera_info_topic, [topics.camera_info],
+                                               ("sensor_msgs/CameraInfo",), required=need_camera_info)
+        self.odometry_topic = self._resolve("odometry", odometry_topic, [topics.odometry],
+                                            ("nav_msgs/Odometry",), required=False)
+        self.depth_topic = self._resolve_depth(depth_topic, meta.get("depth_topic"))
+
+    def _decode(self, channel: Channel, message: Message):
+        try:
+            return self._bag.decode(channel, message)
+        except (McapError, ValueError, IndexError, EOFError, struct.error) as exc:
+            raise FormatError(self.path, f"cannot decode ({type(exc).__name__}: {exc})",
+                              field=_message_field(channel.topic, message.log_time)) from None
+
+    def _odometry_track(self, odo: list, T_base_cam, max_gap: int, meta: dict, noise, seed: int):
+        """(increments, frame -> the frame its increment starts from, whether the bag has odometry).
+
+        ``meta``: our metadata record where its per-frame lists apply to these frames, else empty."""
+        n = len(self._stamps_ns)
+        self._T_odom = [None] * n
         if self.odometry_topic:
             odo_stamps, odo_poses = self._track(odo)
             if T_base_cam is not None:
                 odo_poses = odo_poses @ T_base_cam
-            T_odom, ok = interpolate_poses(odo_stamps, odo_poses, self._stamps_ns, max_gap)
-            gaps = set(json.loads(meta.get("odometry_gaps", "[]"))) if n == len(image_log) else set()
-            self._odometry = [None] + [
-                invert_T(T_odom[i - 1]) @ T_odom[i] if ok[i - 1] and ok[i] and i not in gaps else None
-                for i in range(1, n)]
+            T_odom, has = interpolate_poses(odo_stamps, odo_poses, self._stamps_ns, max_gap)
+            # The bag's own odometry pose per frame (frame.flags["T_odom_cam"]): a localizer's map -> odom is
+            # the estimate against it, in the frame the robot's /odom uses.
+            self._T_odom = [T.copy() if ok else None for T, ok in zip(T_odom, has, strict=True)]
+            # A bag we wrote lists the frames whose source had no increment (their pose repeats the last one).
+            none_at = set(json.loads(meta.get("odometry_gaps", "[]")))
+            since = {int(k): int(v) for k, v in json.loads(meta.get("odometry_from", "{}")).items()}
             self.odometry_source = f"topic {self.odometry_topic} (cumulative poses, interpolated)"
-        elif meta.get("odometry") == "none":
-            self._odometry = [None] * n
-            self.odometry_source = "none (the sequence written had no odometry)"
-        else:
-            rng = np.random.default_rng(odometry_seed)
-            self._odometry = odometry_from_poses(self._poses, odometry_noise, rng)
-            self.odometry_source = (f"derived from ground truth + {odometry_noise} (seed {odometry_seed}): "
-                                    "the bag has no nav_msgs/Odometry topic")
-        self._modes = self._read_modes(n) if n == len(image_log) else [None] * n
-        self.depth_max_gap_s = depth_max_gap_s
-        self._depth_keys = self._pair_depth(depth_log, depth_stamp, round(depth_max_gap_s * 1e9))
-        self.name = meta.get("name") or path.stem
+            return (*odometry_increments(T_odom, has, none_at=none_at, since=since), True)
+        has_gt, written_without = self.has_ground_truth_N, self._meta.get("odometry") == "none"
+        if written_without or not has_gt.any():
+            self.odometry_source = ("none (the sequence written had no odometry)" if written_without
+                                    else "none: the bag has no nav_msgs/Odometry topic and no ground truth to "
+                                         "derive it from")
+            return [None] * n, {}, False
+        # Derived from consecutive frames that have ground truth: each increment spans from the last one.
+        with_gt = np.flatnonzero(has_gt)
+        derived = odometry_from_poses(self._poses[with_gt], noise, np.random.default_rng(seed))
+        out: list[np.ndarray | None] = [None] * n
+        start_of = {}
+        for k in range(1, len(with_gt)):
+            i, j = int(with_gt[k]), int(with_gt[k - 1])
+            out[i] = derived[k]
+            if j != i - 1:
+                start_of[i] = j
+        what = "every frame" if has_gt.all() else f"the {len(with_gt)} frames with ground truth"
+        self.odometry_source = (f"derived from ground truth + {noise} (seed {seed}) on {what}: "
+                                "the bag has no nav_msgs/Odometry topic")
+        return out, start_of, True
+
+    def _report_damage(self, bag: _BagFile) -> dict:
+        """Warns once per damage found (a cut end, each skipped chunk) and returns it for ``info()``."""
+        out: dict = {}
+        if bag.bad_chunks:
+            out["chunks_skipped"] = []
+        for bad in bag.bad_chunks:
+            lost = None if bad.lost is None else sum(bad.lost.values())
+            frames = None if bad.lost is None else sum(k for cid, k in bad.lost.items() if cid in bag.channels
+                                                       and bag.channels[cid].topic == self.image_topic)
+            out["chunks_skipped"].append({"at_byte": bad.offset, "reason": bad.reason, "messages_lost": lost,
+                                          "images_lost": frames})
+            what = ("an unknown number of messages (no message index follows it)" if lost is None
+                    else f"its {lost} messages ({frames} on {self.image_topic})")
+            warnings.warn(f"{self.path}: chunk at byte {bad.offset} is damaged ({bad.reason}): skipped {what}; "
+                          "the rest of the bag is read", CorruptChunkWarning, stacklevel=3)
+        if bag.orphans:
+            out["messages_without_channel"] = bag.orphans
+        if bag.complete and bag.summary in ("missing", "unreadable"):
+            out.update(truncated_at_byte=None, file_bytes=bag.size, summary=bag.summary)
+            warnings.warn(f"{self.path}: its summary or footer is {bag.summary} (messages end at byte {bag.data_end} "
+                          f"of {bag.size}): read all {len(self)} frames, every message complete",
+                          TruncatedBagWarning, stacklevel=3)
+        elif not bag.complete:
+            out.update(truncated_at_byte=bag.data_end, file_bytes=bag.size, summary=bag.summary,
+                       stop_reason=bag.stop_reason)
+            where = "no summary or footer" if bag.summary == "missing" else bag.stop_reason
+            warnings.warn(f"{self.path}: truncated at byte {bag.data_end} of {bag.size} ({where}): read {len(self)} "
+                          "frames up to the last complete message", TruncatedBagWarning, stacklevel=3)
+        return out
 
     # -- helpers --
     def _topic_list(self) -> str:
@@ -614,20 +1049,22 @@ class McapSequence(Sequence):
                                    "registered to the colour image with the depth_topic option ('' for no depth)")
         return candidates[0] if candidates else None
 
-    def _pair_depth(self, log_times: list[int], header_stamps: list[int], max_gap: int) -> list:
-        """Per frame, the key of the depth message nearest its stamp within ``max_gap`` ns, or None."""
-        if not self.depth_topic:
+    def _pair_depth(self, depth: list[tuple[_Loc, int, int]], max_gap: int) -> list[_Loc | None]:
+        """Per frame, the depth message nearest its stamp within ``max_gap`` ns, or None."""
+        if not self.depth_topic or not depth:
             return [None] * len(self)
-        keys = _log_time_keys(log_times)
+        locs, log_times, header_stamps = zip(*depth, strict=True)
         # Header stamps, unless the recorder left them all unset (as for the images).
         stamps = np.array(header_stamps if any(header_stamps) else log_times, dtype=np.int64)
         order = np.argsort(stamps, kind="stable")
         nearest = nearest_within(stamps[order], self._stamps_ns, max_gap)
-        return [None if k < 0 else keys[order[k]] for k in nearest]
+        return [None if k < 0 else locs[order[k]] for k in nearest]
 
     @staticmethod
     def _track(msgs: list[tuple[int, int, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-        """(stamps, poses) sorted by time: header stamps, or log times if the stamps were all left unset."""
+        """(stamps, poses) sorted by time: header stamps, or log times if the stamps were all left unset.
+
+        Sorting here is what makes messages logged out of order (or written out of order) harmless."""
         if not msgs:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4))
         key = 0 if any(m[0] for m in msgs) else 1
@@ -649,19 +1086,20 @@ class McapSequence(Sequence):
 
     def _read_modes(self, n: int) -> list[np.ndarray | None]:
         with open(self.path, "rb") as stream:
-            reader, _ = _open_reader(self.path, stream)
-            for att in reader.iter_attachments():
-                if att.name == MODES_ATTACHMENT:
-                    try:
-                        with np.load(io.BytesIO(att.data), allow_pickle=False) as z:
-                            modes = unpack_modes(z["true_modes_M44"], z["true_modes_count_N"])
-                    except (ValueError, KeyError, OSError) as exc:
-                        raise FormatError(self.path, f"unreadable ({exc})", field=MODES_ATTACHMENT) from None
-                    if len(modes) != n:
-                        raise FormatError(self.path, f"{len(modes)} entries for {n} frames",
-                                          field=MODES_ATTACHMENT)
-                    return modes
-        return [None] * n
+            try:
+                att = self._bag.attachment(stream, MODES_ATTACHMENT)
+            except (McapError, ValueError, struct.error) as exc:
+                raise FormatError(self.path, f"unreadable ({exc})", field=MODES_ATTACHMENT) from None
+        if att is None:
+            return [None] * n
+        try:
+            with np.load(io.BytesIO(att.data), allow_pickle=False) as z:
+                modes = unpack_modes(z["true_modes_M44"], z["true_modes_count_N"])
+        except (ValueError, KeyError, OSError) as exc:
+            raise FormatError(self.path, f"unreadable ({exc})", field=MODES_ATTACHMENT) from None
+        if len(modes) != n:
+            raise FormatError(self.path, f"{len(modes)} entries for {n} frames", field=MODES_ATTACHMENT)
+        return modes
 
     # -- Sequence interface --
     @property
@@ -683,29 +1121,23 @@ class McapSequence(Sequence):
     def kidnapped_N(self) -> np.ndarray:
         return self._kidnapped.copy()
 
-    def _read_message(self, reader, topic: str, key: tuple[int, int], what: str):
-        log_time, nth = key
-        field = _message_field(topic, log_time)
-        msgs = reader.iter_decoded_messages(topics=[topic], starting_at=log_time, ending_at=log_time)
-        try:
-            return next(m for k, m in enumerate(msgs) if k == nth)[3]
-        except StopIteration:
-            raise FormatError(self.path, f"{what} message vanished", field=field) from None
-        except (McapError, ValueError, IndexError, EOFError) as exc:
-            raise FormatError(self.path, f"cannot decode ({exc})", field=field) from None
+    @property
+    def odometry_gaps(self) -> list[tuple[int, int]]:
+        return list(self._gaps)
 
     def _load(self, i: int) -> Frame:
-        image_key, depth_key = self._image_keys[i], self._depth_keys[i]
+        image_loc, depth_loc = self._image_locs[i], self._depth_locs[i]
         with open(self.path, "rb") as stream:
-            reader, _ = _open_reader(self.path, stream)
-            msg = self._read_message(reader, self.image_topic, image_key, "image")
-            depth_msg = None if depth_key is None else self._read_message(reader, self.depth_topic, depth_key,
-                                                                          "depth")
+            got = {loc: (channel, message) for loc, channel, message in
+                   self._bag.read(stream, [image_loc] + ([depth_loc] if depth_loc is not None else []))}
+        channel, message = got[image_loc]
+        msg, field = self._decode(channel, message), _message_field(channel.topic, message.log_time)
         depth = None
-        if depth_msg is not None:
-            depth_field = _message_field(self.depth_topic, depth_key[0])
-            depth = _decode_depth(depth_msg, self.path, depth_field), depth_field
-        return self._frame(i, msg, _message_field(self.image_topic, image_key[0]), depth)
+        if depth_loc is not None:
+            channel, message = got[depth_loc]
+            depth_field = _message_field(channel.topic, message.log_time)
+            depth = _decode_depth(self._decode(channel, message), self.path, depth_field), depth_field
+        return self._frame(i, msg, field, depth)
 
     def _frame(self, i: int, msg, field: str, depth: tuple[np.ndarray, str] | None) -> Frame:
         """Frame ``i`` from its decoded image message and its depth map (with the field it came from)."""
@@ -719,73 +1151,81 @@ class McapSequence(Sequence):
                 raise FormatError(self.path, f"depth is {dw}x{dh} but the colour image is {w}x{h}: depth must be "
                                   "registered to the colour camera first (e.g. a driver's aligned_depth_to_color "
                                   "topic); it is not resized here", field=depth_field)
-        modes = self._modes[i]
-        return Frame(image=image, T_world_cam=self._poses[i].copy(), timestamp=float(self._stamps_ns[i] / 1e9),
-                     intrinsics=self.intrinsics, index=i, T_prev_cur=self._odometry[i],
-                     kidnapped=bool(self._kidnapped[i]), true_modes_N44=None if modes is None else modes.copy(),
-                     depth_m=depth_m)
+        modes, T = self._modes[i], self._poses[i]
+        flags: dict = {}
+        if i in self._odometry_from:
+            flags["odometry_from"] = self._odometry_from[i]
+        if i > 0 and self._odometry[i] is None and self._gaps:
+            flags["odometry_gap"] = True
+        if self._T_odom[i] is not None:
+            flags["T_odom_cam"] = self._T_odom[i].copy()
+        increment = self._odometry[i]
+        return Frame(image=image, T_world_cam=T.copy() if np.isfinite(T).all() else None,
+                     timestamp=float(self._stamps_ns[i] / 1e9), intrinsics=self.intrinsics, index=i,
+                     T_prev_cur=None if increment is None else increment.copy(), kidnapped=bool(self._kidnapped[i]),
+                     true_modes_N44=None if modes is None else modes.copy(), flags=flags, depth_m=depth_m)
 
     def __iter__(self):
         # One pass over the file instead of one indexed read per frame (about 3x faster for JPEG bags).
-        index = {key: i for i, key in enumerate(self._image_keys)}
+        frame_of = {loc: i for i, loc in enumerate(self._image_locs)}
         # A depth message may be the nearest for several frames (a slower depth stream): kept until its last.
-        depth_users: dict[tuple[int, int], int] = {}
-        for key in self._depth_keys:
-            if key is not None:
-                depth_users[key] = depth_users.get(key, 0) + 1
+        depth_users: dict[_Loc, int] = {}
+        for loc in self._depth_locs:
+            if loc is not None:
+                depth_users[loc] = depth_users.get(loc, 0) + 1
         images: dict[int, tuple] = {}  # frame -> (image message, field), read before its turn
-        depths: dict[tuple[int, int], tuple[np.ndarray, str]] = {}  # depth key -> (depth_m, field)
-        topics = [self.image_topic] + ([self.depth_topic] if depth_users else [])
-        nxt, seen = 0, {t: {} for t in topics}
+        depths: dict[_Loc, tuple[np.ndarray, str]] = {}  # depth loc -> (depth_m, field)
+        nxt = 0
         with open(self.path, "rb") as stream:
-            reader, _ = _open_reader(self.path, stream)
-            try:
-                for _s, channel, message, msg in reader.iter_decoded_messages(topics=topics):
-                    topic, log_time = channel.topic, message.log_time
-                    nth = seen[topic].get(log_time, 0)
-                    seen[topic][log_time] = nth + 1
-                    field = _message_field(topic, log_time)
-                    if topic == self.image_topic:
-                        i = index.get((log_time, nth))
-                        if i is None:
-                            continue  # dropped: no ground truth near it
-                        images[i] = msg, field
-                    elif (log_time, nth) in depth_users:
-                        depths[log_time, nth] = _decode_depth(msg, self.path, field), field
-                    # Frames in order, each once its image (stamps may be out of log order) and depth are read.
-                    while nxt in images and (self._depth_keys[nxt] is None or self._depth_keys[nxt] in depths):
-                        yield self._frame(nxt, *images.pop(nxt), self._take_depth(nxt, depths, depth_users))
-                        nxt += 1
-            except (McapError, ValueError, IndexError, EOFError) as exc:
-                raise FormatError(self.path, f"cannot decode {', '.join(topics)} ({exc})") from None
+            for loc, channel, message in self._bag.read(stream, [*frame_of, *depth_users]):
+                field = _message_field(channel.topic, message.log_time)
+                msg = self._decode(channel, message)
+                if loc in frame_of:
+                    images[frame_of[loc]] = msg, field
+                else:
+                    depths[loc] = _decode_depth(msg, self.path, field), field
+                # Frames in order, each once its image (stamps may be out of file order) and depth are read.
+                while nxt in images and (self._depth_locs[nxt] is None or self._depth_locs[nxt] in depths):
+                    yield self._frame(nxt, *images.pop(nxt), self._take_depth(nxt, depths, depth_users))
+                    nxt += 1
         if nxt != len(self):
             raise FormatError(self.path, f"only {nxt} of {len(self)} frames could be read again (their image or "
                               "depth message is gone)", field=self.image_topic)
 
     def _take_depth(self, i: int, depths: dict, users: dict) -> tuple[np.ndarray, str] | None:
-        key = self._depth_keys[i]
-        if key is None:
+        loc = self._depth_locs[i]
+        if loc is None:
             return None
-        users[key] -= 1
-        if users[key] == 0:
-            return depths.pop(key)
-        depth_m, field = depths[key]
+        users[loc] -= 1
+        if users[loc] == 0:
+            return depths.pop(loc)
+        depth_m, field = depths[loc]
         return depth_m.copy(), field  # another frame still needs it: never hand out the same array twice
 
     def info(self) -> dict:
         topics = {t: {"type": s, "messages": self._counts.get(t, 0)} for t, s in sorted(self._channels.items())}
+        stamps = self.timestamps_N
+        gaps = []
+        for a, b in self._gaps:
+            # As sequences.factory.odometry_gap_rows counts it for every format: from the last frame that had
+            # odometry (a - 1) to the last frame without it (b).
+            gaps.append({"frames": [a, b], "seconds": [round(float(stamps[a]), 3), round(float(stamps[b]), 3)],
+                         "duration_s": round(float(stamps[b] - stamps[max(a - 1, 0)]), 3)})
         out = {"path": str(self.path), "topics": topics, "image_topic": self.image_topic,
-               "ground_truth_topic": self.ground_truth_topic, "camera_info_topic": self.camera_info_topic,
-               "odometry_topic": self.odometry_topic, "odometry": self.odometry_source,
+               "ground_truth_topic": self.ground_truth_topic, "ground_truth": ground_truth_summary(self),
+               "frames_without_ground_truth": int(np.count_nonzero(~self.has_ground_truth_N)),
+               "camera_info_topic": self.camera_info_topic,
+               "odometry_topic": self.odometry_topic, "odometry": self.odometry_source, "odometry_gaps": gaps,
                "depth_topic": self.depth_topic or "none",
-               "frames_dropped_without_ground_truth": self.dropped_without_ground_truth,
                "kidnapped_frames": np.flatnonzero(self._kidnapped).tolist()}
         if self.depth_topic:
             out["depth_encoding"] = self._depth_encoding or "none (no messages)"
             out["depth_max_gap_s"] = self.depth_max_gap_s
-            out["frames_without_depth"] = sum(k is None for k in self._depth_keys)
+            out["frames_without_depth"] = sum(loc is None for loc in self._depth_locs)
         if self.distortion:
             out["distortion"] = self.distortion
+        if self._damage:
+            out["damage"] = self._damage
         if self._meta:
             out["written_by"] = {k: v for k, v in self._meta.items() if k in ("version", "source_format")}
             try:

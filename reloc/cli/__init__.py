@@ -65,13 +65,42 @@ def main(argv: list[str] | None = None) -> int:
         signals.restore(previous)
 
 
+def _one_line_warnings(command: str):
+    """A recorder's fault the readers handle (a bag cut short, a damaged chunk) is one ``warning:`` line on stderr,
+    as errors are; other warnings keep Python's format."""
+    import warnings
+
+    from sequences.mcap_bag import DamagedBagWarning
+
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, DamagedBagWarning):
+            print(f"reloc {command}: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    return shown
+
+
 def _main(argv: list[str] | None) -> int:
+    import warnings
+
     try:
         args = parse_args(argv)
     except KeyboardInterrupt as exc:
         print(f"reloc: interrupted by {signals.name(exc)}", file=sys.stderr)
         return signals.exit_code(exc)
     set_command(["reloc", *(sys.argv[1:] if argv is None else argv)])
+    previous_show = _one_line_warnings(args.command)
+    try:
+        return _run(args)
+    finally:
+        warnings.showwarning = previous_show
+
+
+def _run(args) -> int:
     try:
         if getattr(args, "engine", None) is not None:  # a process-wide setting, as torch's thread count
             from reloc.inference.engines import set_default_engine

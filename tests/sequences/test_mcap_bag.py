@@ -192,17 +192,24 @@ def _robot_bag(path, *, with_ground_truth=True, with_odometry=True, width=8, hei
 
 def test_robot_bag_is_matched_by_interpolation(tmp_path):
     seq = McapSequence(_robot_bag(tmp_path / "robot.mcap"), max_time_gap_s=0.02)
-    # Topics found by type; the images at 0.05 s and 0.55 s have no ground truth within 0.02 s.
+    # Topics found by type; the images at 0.05 s and 0.55 s have no ground truth within 0.02 s: kept, NaN.
     assert (seq.image_topic, seq.ground_truth_topic, seq.odometry_topic) == ("/cam/image_raw", "/mocap/pose",
                                                                              "/wheel/odom")
-    assert len(seq) == 4 and seq.info()["frames_dropped_without_ground_truth"] == 2
-    assert np.allclose(seq.timestamps_N, [0.15, 0.25, 0.35, 0.45])
-    for T, t in zip(seq.poses_N44, seq.timestamps_N, strict=True):
+    assert len(seq) == 6 and np.allclose(seq.timestamps_N, [0.05, 0.15, 0.25, 0.35, 0.45, 0.55])
+    assert seq.has_ground_truth_N.tolist() == [False, True, True, True, True, False]
+    info = seq.info()
+    assert (info["ground_truth"], info["frames_without_ground_truth"]) == ("4 of 6 frames", 2)
+    assert "frames_dropped_without_ground_truth" not in info
+    assert np.isnan(seq.poses_N44[[0, 5]]).all() and seq[0].T_world_cam is None and seq[5].T_world_cam is None
+    for T, t in zip(seq.poses_N44[1:5], seq.timestamps_N[1:5], strict=True):
         assert np.allclose(T[:3, 3], [t, 0, 0], atol=1e-9)
         assert np.allclose(T[:3, :3], Rotation.from_euler("z", t).as_matrix(), atol=1e-9)
-    frame = seq[1]
-    assert np.allclose(frame.T_prev_cur[:3, 3], [0.2, 0, 0], atol=1e-9)  # from odometry, not ground truth
-    assert seq[0].T_prev_cur is None
+    assert np.array_equal(seq[3].T_world_cam, seq.poses_N44[3])
+    # Odometry (x = 2t over [0, 0.6] s) covers every frame, ground truth or not: 0.2 m per frame, from odometry.
+    assert seq[0].T_prev_cur is None and seq.odometry_gaps == [] and info["odometry_gaps"] == []
+    for i in range(1, 6):
+        assert np.allclose(seq[i].T_prev_cur[:3, 3], [0.2, 0, 0], atol=1e-9)
+    frame = seq[2]
     assert frame.image.shape == (6, 8, 3)
     assert tuple(frame.image[0, 0]) == (200, 0, 20)  # bgr8 turned into RGB, padding skipped
     assert seq.intrinsics.fx == 10.0 and seq.intrinsics.width == 8
@@ -237,8 +244,10 @@ def test_images_sharing_a_log_time_are_ordered_by_stamp(tmp_path):
 
 def test_missing_topics_are_named_with_the_topics_present(tmp_path):
     path = _robot_bag(tmp_path / "no_gt.mcap", with_ground_truth=False)
-    with pytest.raises(MissingDataError, match="no ground truth topic") as exc:
-        McapSequence(path)
+    # Ground truth is optional, but one asked for by name must be there.
+    with pytest.raises(MissingDataError, match="option ground_truth_topic: ground truth topic /mocap/pose is not "
+                                               "in the file; topics: ") as exc:
+        McapSequence(path, ground_truth_topic="/mocap/pose")
     message = str(exc.value)
     assert str(path) in message and "/cam/image_raw (sensor_msgs/Image)" in message and "\n" not in message
     with pytest.raises(MissingDataError, match=r"image topic /camera/left is not in the file; topics: /cam/"):
@@ -251,6 +260,9 @@ def test_bag_without_odometry_derives_it_from_ground_truth(tmp_path):
     assert exact.odometry_topic is None and exact.info()["odometry"].startswith("derived from ground truth")
     poses = exact.poses_N44
     assert np.allclose(exact[2].T_prev_cur, np.linalg.inv(poses[1]) @ poses[2], atol=1e-12)
+    # Only between frames with ground truth (1..4): frame 1 has none before it, frame 5 has none itself.
+    assert [exact[i].T_prev_cur is None for i in range(6)] == [True, True, False, False, False, True]
+    assert exact.odometry_gaps == [(1, 1), (5, 5)]
     noisy = McapSequence(path, max_time_gap_s=0.02, odometry_seed=1)
     assert not np.allclose(noisy[2].T_prev_cur, exact[2].T_prev_cur)
     assert np.allclose(noisy[2].T_prev_cur, exact[2].T_prev_cur, atol=0.05)
@@ -261,9 +273,10 @@ def test_corrupt_files(tmp_path, bag_jpeg):
     junk.write_bytes(b"this is not an mcap file at all")
     with pytest.raises(FormatError, match="junk.mcap: not a readable MCAP file"):
         McapSequence(junk)
-    cut = tmp_path / "cut.mcap"
+    cut = tmp_path / "cut.mcap"  # halfway through its one chunk: no complete message before the cut
     cut.write_bytes(bag_jpeg.read_bytes()[: bag_jpeg.stat().st_size // 2])
-    with pytest.raises(FormatError, match="cut.mcap"):
+    with pytest.raises(FormatError, match=rf"cut.mcap: truncated at byte \d+ of {bag_jpeg.stat().st_size // 2} "
+                                          r"\(a record is cut short\) before any complete message: nothing to read"):
         McapSequence(cut)
 
 
@@ -280,7 +293,7 @@ def test_image_decoding_of_raw_encodings():
 
 # ---- depth ---------------------------------------------------------------------------------------------
 DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
-FRAME_TIMES = [0.15, 0.25, 0.35, 0.45]  # the robot bag's frames with ground truth within 0.02 s
+FRAME_TIMES = [0.05, 0.15, 0.25, 0.35, 0.45, 0.55]  # the robot bag's images (ground truth or not)
 
 
 def _depth_event(t, values_HW, *, topic=DEPTH_TOPIC, encoding="16UC1", bigendian=False, pad=0):
@@ -408,12 +421,12 @@ def test_invalid_depth_values_become_zero(tmp_path):
 def test_depth_of_another_size_is_refused(tmp_path):
     depth = [_depth_event(0.05 + 0.1 * k, np.full((3, 4), 1000)) for k in range(6)]
     seq = McapSequence(_robot_bag(tmp_path / "r.mcap", extra=depth), max_time_gap_s=0.02)
-    assert len(seq) == 4  # opening does not look at the pixels
+    assert len(seq) == 6  # opening does not look at the pixels
     pattern = rf"\[{DEPTH_TOPIC} message at log time 150000000 ns\]: depth is 4x3 but the colour image is 8x6"
     with pytest.raises(FormatError, match=pattern) as exc:
-        seq[0]
+        seq[1]
     assert "registered" in str(exc.value) and "\n" not in str(exc.value)
-    with pytest.raises(FormatError, match=pattern):
+    with pytest.raises(FormatError, match=pattern.replace("150000000", "50000000")):
         list(seq)
 
 
@@ -470,20 +483,24 @@ def test_depth_is_paired_by_nearest_stamp_within_the_tolerance(tmp_path):
     path = _robot_bag(tmp_path / "r.mcap", extra=depth)
     tight = McapSequence(path, max_time_gap_s=0.02, depth_max_gap_s=0.02)
     assert np.allclose(tight.timestamps_N, FRAME_TIMES)
-    # 0.15 -> 0.14 (not 0.18), 0.25 -> 0.26 (logged after the image), 0.35: none within 0.02 s, 0.45 -> 0.46.
-    assert _depth_values(tight) == [1.0, 3.0, None, 5.0]
-    assert [tight[i].depth_m is None for i in range(4)] == [False, False, True, False]
-    assert tight.info()["frames_without_depth"] == 1
+    # 0.15 -> 0.14 (not 0.18), 0.25 -> 0.26 (logged after the image), 0.35: none within 0.02 s, 0.45 -> 0.46;
+    # 0.05 and 0.55: none.
+    assert _depth_values(tight) == [None, 1.0, 3.0, None, 5.0, None]
+    assert [tight[i].depth_m is None for i in range(6)] == [True, False, False, True, False, True]
+    assert tight.info()["frames_without_depth"] == 3
     loose = McapSequence(path, max_time_gap_s=0.02, depth_max_gap_s=0.1)
-    assert _depth_values(loose) == [1.0, 3.0, 4.0, 5.0]  # 0.35 -> 0.43 (0.08 s) rather than 0.26 (0.09 s)
+    # 0.35 -> 0.43 (0.08 s) rather than 0.26 (0.09 s); 0.05 -> 0.14, 0.55 -> 0.46 (0.09 s).
+    assert _depth_values(loose) == [1.0, 1.0, 3.0, 4.0, 5.0, 5.0]
 
 
 def test_one_depth_message_serves_several_frames(tmp_path):
     depth = [_depth_event(t, np.full((6, 8), v * 1000)) for t, v in ((0.14, 1), (0.30, 2))]
     seq = McapSequence(_robot_bag(tmp_path / "r.mcap", extra=depth), max_time_gap_s=0.02, depth_max_gap_s=0.1)
     frames = list(seq)
-    assert _depth_values(frames) == [1.0, 2.0, 2.0, None] == [_depth_values([seq[i]])[0] for i in range(4)]
-    assert not np.shares_memory(frames[1].depth_m, frames[2].depth_m)
+    assert _depth_values(frames) == [1.0, 1.0, 2.0, 2.0, None, None] == [_depth_values([seq[i]])[0]
+                                                                         for i in range(6)]
+    assert not np.shares_memory(frames[2].depth_m, frames[3].depth_m)
+    assert not np.shares_memory(frames[0].depth_m, frames[1].depth_m)
 
 
 def test_opening_does_not_decode_depth(tmp_path, monkeypatch):
@@ -492,9 +509,9 @@ def test_opening_does_not_decode_depth(tmp_path, monkeypatch):
     monkeypatch.setattr(mcap_bag, "_decode_depth", lambda *a: calls.append(a[2]) or real(*a))
     depth = [_depth_event(0.05 + 0.1 * k, np.full((6, 8), 1000)) for k in range(6)]
     seq = McapSequence(_robot_bag(tmp_path / "r.mcap", extra=depth), max_time_gap_s=0.02)
-    assert len(seq.poses_N44) == len(seq.timestamps_N) == 4 and seq.info()["frames_without_depth"] == 0
+    assert len(seq.poses_N44) == len(seq.timestamps_N) == 6 and seq.info()["frames_without_depth"] == 0
     assert calls == []
-    assert seq[2].depth_m[0, 0] == 1.0
+    assert seq[3].depth_m[0, 0] == 1.0
     assert calls == [f"{DEPTH_TOPIC} message at log time 350000000 ns"]
 
 
