@@ -693,6 +693,31 @@ class _BagFile:
         return {**self.__dict__, "_decoders": {}}
 
 
+class BagRecords:
+    """Every complete message of a bag however it ended (cut short, a damaged chunk): what copying a recording
+    as it is needs. ``schemas`` / ``channels`` by id, ``metadata`` (name -> key-value pairs), ``attachments``
+    (records), ``statistics`` None; ``iter_messages()`` yields (schema, channel, message) in file order."""
+
+    statistics = None
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        with open(self.path, "rb") as stream:
+            self._bag = _BagFile(self.path, stream)
+            if not self._bag.channels_known:
+                for _ in self._bag.scan(stream):  # learns the channels, schemas, metadata and attachments
+                    pass
+            self.attachments = [a for a in (self._bag.attachment(stream, name) for name in self._bag.attachments)
+                                if a is not None]
+        self.schemas, self.channels, self.metadata = self._bag.schemas, self._bag.channels, self._bag.metadata
+
+    def iter_messages(self):
+        with open(self.path, "rb") as stream:
+            topics = {c.topic for c in self.channels.values()}
+            for channel, message, _loc in self._bag.scan(stream, topics):
+                yield self.schemas.get(channel.schema_id), channel, message
+
+
 def is_mcap(path: Path) -> bool:
     """A ``.mcap`` file, or a rosbag2 folder (metadata.yaml beside one ``.mcap`` file)."""
     if path.is_dir():

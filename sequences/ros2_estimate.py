@@ -71,7 +71,7 @@ from ._common import OptionError, checked_option
 from .atomic import atomic_output, output_error
 from .errors import FormatError, MissingDataError
 from .geometry import check_pose, invert_T
-from .mcap_bag import full_name, ros2msg_schema
+from .mcap_bag import BagRecords, full_name, ros2msg_schema
 
 META_NAME = "cvae-reloc-estimate"
 META_VERSION = "1"
@@ -302,12 +302,19 @@ class EstimateBagWriter:
         except OSError as exc:
             raise FormatError(src, f"cannot open the MCAP file to copy ({exc.strerror or exc})") from None
         try:
-            reader, summary = self._open_input(src, stream)
-            with self._input_errors(src):
-                stats = summary.statistics
-                count = stats.message_count if stats is not None else sum(1 for _ in reader.iter_messages())
-                metadata = [m for m in reader.iter_metadata() if m.name != META_NAME]
-                attachments = list(reader.iter_attachments())
+            try:
+                reader, summary = self._open_input(src, stream)
+                with self._input_errors(src):
+                    stats = summary.statistics
+                    count = stats.message_count if stats is not None else sum(1 for _ in reader.iter_messages())
+                    metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata() if m.name != META_NAME]
+                    attachments = list(reader.iter_attachments())
+            except FormatError:
+                # A bag cut short or with a damaged chunk (its reader warned already): every complete message.
+                reader = summary = BagRecords(src)
+                count = sum(1 for _ in reader.iter_messages())
+                metadata = [(k, v) for k, v in reader.metadata.items() if k != META_NAME]
+                attachments = reader.attachments
             channel_ids = self._register_copied_channels(src, summary)
         except BaseException:
             stream.close()
@@ -316,8 +323,8 @@ class EstimateBagWriter:
         source = {"path": str(src), "messages": count}
         self._sources.append(source)
         with self._writing():
-            for m in metadata:
-                self._mcap.add_metadata(m.name, dict(m.metadata))
+            for name, pairs in metadata:
+                self._mcap.add_metadata(name, pairs)
             for a in attachments:
                 self._mcap.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
             messages = self._input_messages(src, reader, channel_ids)
@@ -567,7 +574,9 @@ class EstimateBagWriter:
     def _input_messages(self, src: Path, reader, channel_ids: dict[int, int]):
         """The input's messages in log-time order as (log time, our channel id, message)."""
         with self._input_errors(src):
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            # A damaged bag's messages come in file order (recorders log in time order; a merge needs sorted input).
+            ordered = {} if isinstance(reader, BagRecords) else {"log_time_order": True}
+            for _schema, channel, message in reader.iter_messages(**ordered):
                 yield message.log_time, channel_ids[channel.id], message
 
     def _drain(self, until: int | None = None) -> None:

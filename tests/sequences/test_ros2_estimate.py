@@ -410,7 +410,7 @@ def test_copied_tf_shares_the_one_tf_channel(tmp_path, frames):
     assert pairs.count(("map", "odom")) == N_FRAMES - FIRST_ESTIMATE - 1
 
 
-def test_copy_refuses_a_clash_and_a_truncated_bag(tmp_path, recording, frames):
+def test_copy_refuses_a_clash_and_copies_what_a_truncated_bag_holds(tmp_path, recording, frames):
     clash = ros2_bag(tmp_path / "clash.mcap", "/amcl_pose", "geometry_msgs/PoseWithCovarianceStamped", [(T0, {
         "header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "map"},
         "pose": {"pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"w": 1.0}},
@@ -422,8 +422,10 @@ def test_copy_refuses_a_clash_and_a_truncated_bag(tmp_path, recording, frames):
     with EstimateBagWriter(out) as w:
         with pytest.raises(OptionError, match=r"/amcl_pose .*EstimateTopics\(pose=\.\.\.\)"):
             w.copy_from(clash)
-        with pytest.raises(FormatError, match="cut.mcap"):
-            w.copy_from(cut)
+        # A recorder that lost power: no summary, no footer; every complete message is copied, none invented.
+        copied = w.copy_from(cut)  # (the sequence's reader says it is truncated; the copy takes what is complete)
+        full = sum(1 for _ in make_reader(open(rec, "rb")).iter_messages())
+        assert 0 <= copied < full
         with pytest.raises(MissingDataError):
             w.copy_from(tmp_path / "absent.mcap")
         w.write(**frames[5])
