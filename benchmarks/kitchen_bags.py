@@ -38,7 +38,8 @@ from sequences.splice import SplicedSequence
 
 KEYS = ("converged_frame", "ate_rmse_m", "single_frame_median_translation_m", "median_translation_m",
         "median_rotation_deg", "single_frame_median_rotation_deg", "localized_fraction", "kidnap_frames_found",
-        "recovery_frames", "dead_reckoning_ate_rmse_m", "dead_reckoning_final_error_m", "filter_ate_all_frames_m")
+        "recovery_frames", "dead_reckoning_ate_rmse_m", "dead_reckoning_final_error_m", "filter_ate_all_frames_m",
+        "odometry_from_first_estimate_ate_m")
 
 
 def stretch(text: str) -> range:

@@ -162,7 +162,7 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     kde_features(np.ascontiguousarray(samples_R_M33, dtype=float), np.ascontiguousarray(samples_t_M3, dtype=float),
                  centre, h, s, False, G, 0)
     if mode_weight_power < 1.0:
-        label_M = _sample_modes(samples_R_M33, samples_t_M3, mode_cell_m, mode_rot_deg)
+        label_M = sample_modes(samples_R_M33, samples_t_M3, mode_cell_m, mode_rot_deg)
         if label_M.max() > 0:
             return _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, outlier_weight, n_threads,
                                   mode_weight_power, mode_min_fraction, n_reference)
@@ -193,10 +193,10 @@ def top_mode_share(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: 
     unimodal sample set, about 1/K for K equal modes."""
     if len(R_M33) == 0:
         return 0.0
-    return float(np.bincount(_sample_modes(R_M33, t_M3, cell_m, rot_deg)).max() / len(R_M33))
+    return float(np.bincount(sample_modes(R_M33, t_M3, cell_m, rot_deg)).max() / len(R_M33))
 
 
-def _sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: float) -> np.ndarray:
+def sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: float) -> np.ndarray:
     """Mode label 0..K-1 of every sample: the clustering of the particle estimate, with equal weights."""
     from .estimate import rotation_groups, translation_components
 

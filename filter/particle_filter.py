@@ -49,8 +49,9 @@ import numpy as np
 
 from .errors import FilterError
 from .estimate import Hypothesis, cluster_hypotheses
+from .evidence import PlaceTrack, belief_support, top_mode
 from .kernels import rotation_errors
-from .measurement import kde_likelihood, logsumexp, top_mode_share
+from .measurement import kde_likelihood, logsumexp, sample_modes, top_mode_share
 from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
 from .resample import BACKENDS, METHODS, resample_indexes
@@ -135,6 +136,23 @@ class FilterConfig:
     # tuning sequences (archive: cpu-recipe; 0.8 for the older proposal, archive: kidnap-gate). The uniform
     # proposal is never gated (reloc's pipeline).
     injection_min_top_share: float = 0.9
+    # Evidence over time (filter/evidence.py; 0 turns it off, leaving Augmented MCL's rule and the gate): a lost
+    # filter injects only once the proposal has named one place, moved by the odometry, on this many consecutive
+    # unambiguous frames (within evidence_gate_m / evidence_gate_deg from frame to frame), and only where the
+    # belief holds under injection_max_belief_support of its weight (within belief_gate_m), and only from that
+    # place's samples. One
+    # confident frame, or frames whose proposals jump around (a view off the training path), inject nothing.
+    injection_evidence_frames: int = 0
+    evidence_gate_m: float = 0.3
+    evidence_gate_deg: float = 20.0
+    injection_max_belief_support: float = 0.1
+    belief_gate_m: float = 0.3  # ... within this distance of the place (and evidence_gate_deg)
+    # Lost by the likelihood itself (0: off; with the evidence rule only): a filter whose fast mean likelihood is
+    # under this also counts as lost, and injects evidence_injection of the particles at a place the evidence
+    # names. Augmented MCL cannot see a filter that locked onto a look-alike copy: its slow average sinks to the
+    # same low level, and w_fast / w_slow returns to 1.
+    lost_likelihood: float = 0.0
+    evidence_injection: float = 0.25
     # --- resampling
     resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
     resample_backend: str = "numpy"  # "numpy" (vectorised, same draws) | "filterpy" (see resample.py)
@@ -183,7 +201,8 @@ class FilterConfig:
         if not 0 < self.outlier_weight < 1:
             bad("outlier_weight", "a number in (0, 1)")
         for name in ("constant_injection", "max_injection", "ess_threshold", "hypothesis_min_weight",
-                     "injection_min_top_share",
+                     "injection_min_top_share", "injection_max_belief_support", "lost_likelihood",
+                     "evidence_injection",
                      "converged_weight", "cluster_min_cell_weight", "estimate_persistence"):
             if not 0 <= getattr(self, name) <= 1:
                 bad(name, "a number in [0, 1]")
@@ -191,6 +210,11 @@ class FilterConfig:
             bad("kde_max_samples", "None or an integer >= 1")
         if not self.kde_n_reference >= 1:
             bad("kde_n_reference", "an integer >= 1")
+        if not (isinstance(self.injection_evidence_frames, int) and self.injection_evidence_frames >= 0):
+            bad("injection_evidence_frames", "an integer >= 0 (0: off)")
+        for name in ("evidence_gate_m", "evidence_gate_deg", "belief_gate_m"):
+            if not getattr(self, name) > 0:
+                bad(name, "a positive number")
         if not self.seed_spread_scale >= 0:
             bad("seed_spread_scale", "a number >= 0")
         if self.injection not in INJECTION_MODES:
@@ -238,6 +262,7 @@ class StepResult:
     resampled: bool
     mean_likelihood: float | None  # sum_i w_prior_i * l_i; None when the frame had no valid sample
     n_samples_used: int  # measurement samples that entered the KDE (after dropping NaN rows, subsampling)
+    evidence_frames: int = 0  # consecutive frames the proposal has named one place (the evidence rule)
     timings_ms: dict[str, float] = field(default_factory=dict)  # wall time of each part of the step
 
 
@@ -290,6 +315,7 @@ class ParticleFilter:
         self.w_slow: float | None = None  # Augmented-MCL averages; set by the first measurement
         self.w_fast: float | None = None
         self._last_estimate: np.ndarray | None = None  # T_world_cam reported by the previous step
+        self._place = PlaceTrack()  # the place the proposal names over time (the evidence rule)
 
     # ---- state ---------------------------------------------------------------------------------------------
     @property
@@ -324,6 +350,7 @@ class ParticleFilter:
         self._ps = ParticleSet(R_p, t_p, np.full(N, -math.log(N)))
         self.w_slow = self.w_fast = None
         self._last_estimate = None
+        self._place = PlaceTrack()
 
     def injection_fraction(self) -> float:
         c = self.config
@@ -352,11 +379,14 @@ class ParticleFilter:
         return best
 
     def step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R=None, proposal_t=None, *,
-             dt_s: float | None = None) -> StepResult:
+             dt_s: float | None = None, confidence: float | None = None) -> StepResult:
         """One filter update for one frame; see the module docstring for the order of operations.
 
         ``T_prev_cur``: odometry increment (T_world_cur = T_world_prev @ T_prev_cur) or None (diffusion only;
         ``dt_s``, the seconds since the previous frame, grows that diffusion with the time elapsed).
+        ``confidence`` in [0, 1] (None: 1): how much this frame's measurement is trusted; the likelihood is
+        tempered by it (power ``likelihood_power * confidence``), so an unfamiliar view (0) leaves the weights,
+        the Augmented-MCL averages and so the injection as they were.
         ``meas_*``: this frame's pose samples (camera-to-world) that weight the particles.
         ``proposal_*``: samples to inject from (None: no injection this step).
         Sample rows holding NaN or inf are dropped (``n_samples_used`` says how many remained); with none left
@@ -364,7 +394,7 @@ class ParticleFilter:
         matrices that are not rotations raise FilterError.
         """
         with _blas_limit(self.config.blas_threads):
-            return self._step(T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, dt_s)
+            return self._step(T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, dt_s, confidence)
 
     def _weigh(self, R, t, mR, mt):
         c = self.config
@@ -375,7 +405,7 @@ class ParticleFilter:
                               mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
                               mode_min_fraction=c.mode_min_fraction)
 
-    def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, dt_s) -> StepResult:
+    def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, dt_s, confidence) -> StepResult:
         c = self.config
         ps = self._require()
         clock = time.perf_counter
@@ -395,6 +425,9 @@ class ParticleFilter:
 
         if dt_s is not None and not (np.isfinite(dt_s) and dt_s >= 0):
             raise FilterError(f"step: dt_s: expected seconds >= 0 or None, got {dt_s!r}")
+        if confidence is not None and not (np.isfinite(confidence) and 0 <= confidence <= 1):
+            raise FilterError(f"step: confidence: expected a number in [0, 1] or None, got {confidence!r}")
+        power = c.likelihood_power * (1.0 if confidence is None else float(confidence))
         R, t = predict(ps.R_N33, ps.t_N3, T, c.motion, self.rng, dt_s)
         t2 = clock()
         log_w = ps.log_w_N
@@ -403,14 +436,17 @@ class ParticleFilter:
         if len(mR):
             kde = self._weigh(R, t, mR, mt)
             n_used = kde.n_samples
-            log_post = log_w + c.likelihood_power * kde.log_l_N
+            log_post = log_w + power * kde.log_l_N
             log_evidence = logsumexp(log_post)  # log sum_i w_prior_i l_i^beta (log_w is normalised)
             log_w = log_post - log_evidence
             mean_lik = math.exp(log_evidence)
-            if self.w_slow is None:
+            # A frame trusted less moves the averages less (an unfamiliar view, confidence 0, not at all).
+            trust = 1.0 if confidence is None else float(confidence)
+            if self.w_slow is None and trust > 0:
                 self.w_slow = self.w_fast = mean_lik
-            self.w_slow += c.alpha_slow * (mean_lik - self.w_slow)
-            self.w_fast += c.alpha_fast * (mean_lik - self.w_fast)
+            if self.w_slow is not None:
+                self.w_slow += trust * c.alpha_slow * (mean_lik - self.w_slow)
+                self.w_fast += trust * c.alpha_fast * (mean_lik - self.w_fast)
         w = np.exp(log_w)
         w /= w.sum()
         ess = float(1.0 / np.dot(w, w))
@@ -425,7 +461,10 @@ class ParticleFilter:
         inj_fraction = self.injection_fraction()
         n_inj = int(round(inj_fraction * N)) if pR is not None and len(pR) else 0
         held_back = False
-        if n_inj and c.injection_min_top_share > 0:
+        inject_R, inject_t = pR, pt
+        if c.injection_evidence_frames > 0 and c.injection != "none":
+            n_inj, held_back, inject_R, inject_t = self._evidence(T, pR, pt, R, t, w, inj_fraction)
+        elif n_inj and c.injection_min_top_share > 0:
             m = len(pR) if c.kde_max_samples is None else min(len(pR), c.kde_max_samples)
             sub = self.rng.choice(len(pR), size=m, replace=False) if m < len(pR) else slice(None)
             if top_mode_share(pR[sub], pt[sub], c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
@@ -437,7 +476,7 @@ class ParticleFilter:
             log_w = np.full(N, -math.log(N))
             if n_inj:
                 slots = self.rng.choice(N, size=n_inj, replace=False)
-                R[slots], t[slots] = draw_from_samples(pR, pt, n_inj, self.rng, *self._spread())
+                R[slots], t[slots] = draw_from_samples(inject_R, inject_t, n_inj, self.rng, *self._spread())
         self._ps = ParticleSet(R, t, log_w)
         t5 = clock()
         timings = {"check": t1 - t0, "predict": t2 - t1, "weight": t3 - t2, "estimate": t4 - t3,
@@ -446,5 +485,27 @@ class ParticleFilter:
                           n_hypotheses=sum(h.weight >= c.hypothesis_min_weight for h in hyps),
                           converged=bool(converged), ess=ess, w_fast=self.w_fast, w_slow=self.w_slow,
                           n_injected=n_inj, injection_held_back=held_back, resampled=bool(resampled),
-                          mean_likelihood=mean_lik,
-                          n_samples_used=n_used, timings_ms={k: v * 1e3 for k, v in timings.items()})
+                          mean_likelihood=mean_lik, n_samples_used=n_used, evidence_frames=self._place.frames,
+                          timings_ms={k: v * 1e3 for k, v in timings.items()})
+
+    def _evidence(self, T_prev_cur, pR, pt, R, t, w, inj_fraction):
+        """The evidence rule (filter/evidence.py): (particles to inject, held back, the samples to inject from)."""
+        c = self.config
+        mode = None
+        if pR is not None and len(pR):
+            m = len(pR) if c.kde_max_samples is None else min(len(pR), c.kde_max_samples)
+            sub = self.rng.choice(len(pR), size=m, replace=False) if m < len(pR) else np.arange(len(pR))
+            pR, pt = pR[sub], pt[sub]
+            mode = top_mode(pR, pt, sample_modes(pR, pt, c.mode_cell_m, c.mode_rot_deg))
+        self._place.update(T_prev_cur, mode, min_share=c.injection_min_top_share, gate_m=c.evidence_gate_m,
+                           gate_deg=c.evidence_gate_deg)
+        by_likelihood = c.lost_likelihood > 0 and self.w_fast is not None and self.w_fast < c.lost_likelihood
+        if mode is None or not (inj_fraction > 0 or by_likelihood):
+            return 0, False, pR, pt  # not lost (or nothing to inject from)
+        fraction = max(inj_fraction, c.evidence_injection if by_likelihood else 0.0)
+        n_inj = int(round(min(fraction, c.max_injection) * len(w)))
+        enough = self._place.frames >= c.injection_evidence_frames
+        if not n_inj or not enough or belief_support(R, t, w, self._place.T_world_cam, c.belief_gate_m,
+                                                     c.evidence_gate_deg) >= c.injection_max_belief_support:
+            return 0, bool(n_inj), pR, pt
+        return n_inj, False, pR[mode.members_M], pt[mode.members_M]

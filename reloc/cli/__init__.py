@@ -21,7 +21,7 @@ KNOWN_ERRORS = (SequenceError, RelocError, FilterError)
 DESCRIPTION = ("cvae-reloc: probabilistic visual relocalization among repetitive structure (a CVAE pose "
                "posterior and a particle filter). `reloc COMMAND --help` for each command.")
 # Order is the order shown in `reloc --help`.
-COMMANDS = ["scene", "info", "train", "evaluate", "sample", "localize", "kidnap", "demo", "export"]
+COMMANDS = ["scene", "info", "train", "calibrate", "evaluate", "sample", "localize", "kidnap", "demo", "export"]
 
 
 class ArgumentParser(argparse.ArgumentParser):

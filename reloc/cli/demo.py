@@ -53,6 +53,8 @@ def run(args) -> int:
         ("filter: kidnapped at / recovered after (frames)",
          f"{', '.join(map(str, f['kidnap_frames']))} / {', '.join(fmt(r, 'd') for r in f['recovery_frames'])}"),
         ("filter: ATE RMSE after convergence (m)", fmt(f["ate_rmse_m"])),
+        ("filter vs dead reckoning: ATE over every frame (m)",
+         f"{fmt(f.get('filter_ate_all_frames_m'))} vs {fmt(f.get('dead_reckoning_ate_rmse_m'))}"),
         ("filter vs single image: median error (m)",
          f"{fmt(f['median_translation_m'])} vs {fmt(f['single_frame_median_translation_m'])}"),
         ("filter: ms per frame (sampling + update)", fmt(1e3 * f["seconds_per_frame"], ".1f")),

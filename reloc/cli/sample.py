@@ -18,7 +18,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--frame", type=nonnegative_int, default=None, help="frame index with --data (default 0)")
     p.add_argument("--n", type=positive_int, default=1000, help="samples to draw")
     p.add_argument("--out", required=True, type=Path, help="npz with R_N33, t_N3 (and T_gt_44, true_modes_N44)")
-    p.add_argument("--plot", type=Path, help="PNG of the marginal posterior densities")
+    p.add_argument("--plot", type=Path, help="PNG of the posterior: the samples top-down with their headings, "
+                   "true modes, ground truth, the training poses with the nearest images (a calibrated checkpoint), "
+                   "and the marginal densities")
     p.add_argument("--axes", default=None, help="with --plot: axes to plot: x, y, z (m), yaw (deg); default x,y")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--device", choices=DEVICE_CHOICES, default="auto")
@@ -52,6 +54,20 @@ def open_frame(spec: str, index: int):
     return seq, seq[index]
 
 
+def _familiarity(model, image, precision: str):
+    """(confidence, the 5 training poses with the nearest image features) of a calibrated checkpoint, else
+    (None, None)."""
+    fam = getattr(model, "familiarity", None)
+    if fam is None:
+        return None, None
+    from reloc.inference.sampling import image_features, prepare_images
+
+    feats = image_features(model, prepare_images(image, model.config, next(model.parameters()).device),
+                           precision=precision).float().cpu().numpy()
+    nearest = None if fam.bank_T_K44 is None else fam.bank_T_K44[fam.nearest(feats[0])]
+    return float(fam.confidence(feats)[0]), nearest
+
+
 def run(args) -> int:
     check_args(args)
     import torch
@@ -83,12 +99,15 @@ def run(args) -> int:
     generator = torch.Generator(device=device).manual_seed(args.seed)
     R, t = sample(model, image, args.n, precision=args.precision, generator=generator,
                   importance_factor=importance_factor)
+    confidence, nearest = _familiarity(model, image, args.precision)
     with outputs:
         save_samples(outputs.tmp("--out"), R[0], t[0], T_gt_44=T_gt, true_modes_N44=modes)
         if args.plot:
-            plot_marginals(outputs.tmp("--plot"), R[0], t[0], axes, T_gt_44=T_gt, modes_K44=modes, title=title)
+            plot_marginals(outputs.tmp("--plot"), R[0], t[0], axes, T_gt_44=T_gt, modes_K44=modes, title=title,
+                           nearest_K44=nearest, confidence=confidence)
         outputs.commit()
-    print(f"wrote {args.n} samples to {args.out}")
+    print(f"wrote {args.n} samples to {args.out}" + ("" if confidence is None else
+                                                        f" (image confidence {confidence:.2f})"))
     if args.plot:
         print(f"wrote {args.plot}")
     return 0

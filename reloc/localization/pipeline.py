@@ -48,6 +48,9 @@ class LocalizeConfig:
     t_thresh_m: float = 0.3
     r_thresh_deg: float = 20.0
     filter: FilterConfig = field(default_factory=FilterConfig)
+    # Temper each frame's likelihood by the image's familiarity (a calibrated checkpoint's, reloc.inference.
+    # confidence); False: every frame counts fully, as without a calibration.
+    use_confidence: bool = True
 
     def __post_init__(self):
         if self.proposal not in PROPOSALS:
@@ -82,17 +85,27 @@ class SampleSource:
         self.generator = torch.Generator(device=device).manual_seed(seed)
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = {} if cache else None
         self._last: tuple[int, tuple] | None = None
+        self._confidence: dict[int, float] = {}  # frame -> its familiarity (checkpoints calibrated for it)
+
+    def confidence(self, index: int) -> float | None:
+        """How familiar frame ``index``'s image is to the model (reloc.inference.confidence), once sampled;
+        None for a checkpoint without a calibration."""
+        return self._confidence.get(index)
 
     def __call__(self, index: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         if self._cache is not None and index in self._cache:
             return self._cache[index]
         if self._last is not None and self._last[0] == index:
             return self._last[1]
-        from reloc.inference.sampling import prepare_images, sample_tensors
+        from reloc.inference.sampling import image_features, prepare_images, sample_tensors
 
         x = prepare_images(frame.image, self.model.config, self.generator.device)
+        feats = image_features(self.model, x, precision=self.precision)
         R, t = sample_tensors(self.model, x, self.n, precision=self.precision, generator=self.generator,
-                              importance_factor=self.importance_factor)
+                              importance_factor=self.importance_factor, features=feats)
+        familiarity = getattr(self.model, "familiarity", None)
+        if familiarity is not None:
+            self._confidence[index] = float(familiarity.confidence(feats.float().cpu().numpy())[0])
         entry = (R[0].cpu().double().numpy(), t[0].cpu().double().numpy())
         if self._cache is not None:
             self._cache[index] = entry
@@ -183,19 +196,20 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def dead_reckoning(T_gt_N44: np.ndarray, odometry_N: list, odometry_from_N: list[int]) -> np.ndarray:
-    """The odometry integrated from the first ground-truth pose: what the images must beat.
+def dead_reckoning(T_start_N44: np.ndarray, odometry_N: list, odometry_from_N: list[int]) -> np.ndarray:
+    """The odometry integrated from the first finite pose of ``T_start_N44`` (the ground truth: what the images
+    must beat; or the filter's first estimate: the filter reduced to its odometry once seeded).
 
     ``odometry_N[i]``: frame i's increment from frame ``odometry_from_N[i]`` (None: none; the pose is held).
-    NaN rows before the first frame with ground truth, and everywhere for a sequence without any.
+    NaN rows before that first pose, and everywhere when there is none.
     """
-    n = len(T_gt_N44)
+    n = len(T_start_N44)
     out = np.full((n, 4, 4), np.nan)
-    has_gt = np.flatnonzero(np.all(np.isfinite(T_gt_N44), axis=(1, 2)))
+    has_gt = np.flatnonzero(np.all(np.isfinite(T_start_N44), axis=(1, 2)))
     if len(has_gt) == 0:
         return out
     k0 = int(has_gt[0])
-    out[k0] = T_gt_N44[k0]
+    out[k0] = T_start_N44[k0]
     for i in range(k0 + 1, n):
         inc, j = odometry_N[i], odometry_from_N[i]
         out[i] = out[i - 1] if inc is None or j < k0 else out[j] @ inc
@@ -279,6 +293,7 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         odometry_from.append(odo_from)
         t0 = time.perf_counter()
         R_s, t_s = samples(i, frame)
+        confidence = samples.confidence(i) if cfg.use_confidence and hasattr(samples, "confidence") else None
         frame_events: list[str] = []
         jump = (unseen_jump(T_gt[odo_from], T_gt[i], frame.T_prev_cur)
                 if i > 0 and pf.initialized and odo_from >= 0 else None)
@@ -303,7 +318,8 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         prop = (None, None)
         if fcfg.injection != "none":
             prop = (R_s, t_s) if cfg.proposal == "cvae" else uniform(len(R_s))
-        res = pf.step(odo, R_s, t_s, *prop, dt_s=dt if odo is None and dt is not None and dt >= 0 else None)
+        res = pf.step(odo, R_s, t_s, *prop, dt_s=dt if odo is None and dt is not None and dt >= 0 else None,
+                      confidence=confidence)
         elapsed += time.perf_counter() - t0
         T_est[i] = res.estimate.T_world_cam
         T_single[i] = _mean_pose(R_s, t_s)
@@ -312,7 +328,9 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
             frame_events.append(f"re-injection: {res.n_injected} particles from the {cfg.proposal} proposal")
             injections.append({"frame": i, "timestamp": float(frame.timestamp), "particles": int(res.n_injected)})
         if res.injection_held_back:
-            frame_events.append("re-injection held back: the view is ambiguous (ambiguity gate)")
+            frame_events.append("re-injection held back: no unambiguous place named over enough frames"
+                                if fcfg.injection_evidence_frames else
+                                "re-injection held back: the view is ambiguous (ambiguity gate)")
         if res.converged and not was_converged:
             frame_events.append("converged")
         if was_converged and not res.converged:
@@ -333,6 +351,7 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
                           "n_hypotheses": int(res.n_hypotheses),
                           "converged": bool(res.converged), "ess": float(res.ess),
                           "n_injected": int(res.n_injected), "injection_held_back": bool(res.injection_held_back),
+                          "evidence_frames": int(res.evidence_frames), "confidence": confidence,
                           "top_weight": float(res.estimate.weight), "odometry": frame.T_prev_cur is not None})
         if estimate_sink is not None:
             T_given = frame.flags.get("T_odom_cam")
@@ -350,7 +369,8 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
             samples_t_M3=t_s, particles_t_N3=ps.t_N3, particles_w_N=weights,
             hypotheses=[(h.T_world_cam, h.weight) for h in res.hypotheses],
             t_err_m=_finite_or_none(t_err), r_err_deg=_finite_or_none(r_err), ess=res.ess,
-            n_hypotheses=res.n_hypotheses, w_ratio=w_ratio, n_injected=res.n_injected, events=frame_events))
+            n_hypotheses=res.n_hypotheses, w_ratio=w_ratio, n_injected=res.n_injected, confidence=confidence,
+            events=frame_events))
     metrics = {
         "sequence": seq.name,
         "frames": int(n),
@@ -376,6 +396,9 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         T_dr = dead_reckoning(T_gt, odometry, odometry_from)
         d_t_N, _ = pose_errors(T_dr, T_gt)
         dr_ok = np.isfinite(d_t_N)
+        # The odometry from the filter's own first estimate: what the images add once the filter is seeded.
+        o_t_N, _ = pose_errors(dead_reckoning(T_est, odometry, odometry_from), T_gt)
+        o_ok = np.isfinite(o_t_N)
         metrics.update({
             "kidnap_frames_found": found,  # of kidnap_frames, those found by LocalizeConfig.kidnap_jump_*
             # The single-image posterior alone (mean of its samples), on the same frames, for comparison.
@@ -387,6 +410,7 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
             # frame with ground truth, and the final error.
             "dead_reckoning_ate_rmse_m": float(np.sqrt(np.mean(d_t_N[dr_ok] ** 2))) if dr_ok.any() else None,
             "dead_reckoning_final_error_m": float(d_t_N[dr_ok][-1]) if dr_ok.any() else None,
+            "odometry_from_first_estimate_ate_m": float(np.sqrt(np.mean(o_t_N[o_ok] ** 2))) if o_ok.any() else None,
             "filter_ate_all_frames_m": float(np.sqrt(np.mean(t_err_N[has_gt] ** 2))),
         })
         for row, st, sr in zip(per_frame, s_t_N, s_r_N, strict=True):
@@ -437,4 +461,5 @@ def write_outputs(result: LocalizeResult, cfg: LocalizeConfig, outputs: OutputSe
                        series("t_err_m"), series("r_err_deg"), result.snapshots, result.events,
                        title=f"{result.metrics['sequence']}: "
                        f"{result.metrics['proposal']} proposal, {result.metrics['injection']} injection",
-                       weight_N=series("top_weight"))
+                       weight_N=series("top_weight"),
+                       confidence_N=series("confidence") if pf and pf[0]["confidence"] is not None else None)

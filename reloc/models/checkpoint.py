@@ -4,7 +4,8 @@ A checkpoint is a ``torch.save`` dict: ``format``, ``format_version``, ``method`
 ``train_config``, ``sample_config`` (how it samples by default), ``normalization`` (plain numbers),
 ``model_state``, and for resuming ``optimizer_state``,
 ``iteration``, ``rng`` (every generator's state), ``history`` (logged losses and validation recalls);
-plus ``inference_precision`` (the bf16 decision, see reloc.inference.sampling) and ``data`` (the training specs).
+plus ``inference_precision`` (the bf16 decision, see reloc.inference.sampling), ``data`` (the training specs) and,
+once ``reloc calibrate`` has run, ``confidence`` (how familiar an image is, reloc.inference.confidence).
 It is written atomically, with the configuration also as YAML beside it (``CKPT.yaml``); a failed write
 (no space, no permission) leaves the previous file as it was and raises OutputError naming the path.
 Loading uses ``weights_only=True``: a checkpoint can hold tensors and plain data, never code. Weights holding
@@ -47,7 +48,7 @@ def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConf
                     optimizer: torch.optim.Optimizer | None = None, rng: dict | None = None,
                     history: dict | None = None, data: list[str] | None = None,
                     inference_precision: str = "fp32", yaml_to: str | Path | None = None,
-                    label: str | None = None) -> Path:
+                    label: str | None = None, confidence: dict | None = None) -> Path:
     """Write ``path`` (and ``path.yaml``, or ``yaml_to``, with the configuration) atomically; refuses
     non-finite weights. ``label``: how errors name the file (when ``path`` is a run's temporary name)."""
     path = Path(path)
@@ -69,7 +70,7 @@ def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConf
     }
     payload = dict(meta, model_state={k: v.detach().cpu() for k, v in model.state_dict().items()},
                    optimizer_state=optimizer.state_dict() if optimizer is not None else None,
-                   rng=rng or {}, history=history or {})
+                   rng=rng or {}, history=history or {}, confidence=confidence)
     with atomic_output(path) as tmp:
         try:
             torch.save(payload, tmp)
@@ -167,12 +168,31 @@ def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
     model.sample_config = sample_config_from(ckpt, path)
     model.train_config = train_cfg  # how it was trained (benchmarks/fit_critic.py continues from it)
     model.checkpoint_path = Path(path)  # named in errors about what the model computes
+    model.familiarity = None  # reloc.inference.confidence.Familiarity, where the checkpoint was calibrated
+    if ckpt.get("confidence") is not None:
+        from reloc.inference.confidence import Familiarity
+
+        try:
+            model.familiarity = Familiarity.from_dict(ckpt["confidence"])
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise CheckpointError(f"{path} [confidence]: unreadable calibration ({exc})") from None
     return model
 
 
 def load_checkpoint(path: str | Path, device: torch.device | str = "cpu") -> PosePosterior:
     """Rebuild the model stored in ``path`` from the file alone, in eval mode on ``device``."""
     return model_from(read_checkpoint(path), path).to(device).eval()
+
+
+def write_with_confidence(src: str | Path, tmp: str | Path, familiarity, *, label: str) -> None:
+    """Checkpoint ``src`` with its ``confidence`` calibration set to ``familiarity``, written to ``tmp`` (a run's
+    temporary output; everything else in the file is kept as it was)."""
+    ckpt = read_checkpoint(src)
+    ckpt["confidence"] = familiarity.to_dict()
+    try:
+        torch.save(ckpt, tmp)
+    except RuntimeError as exc:
+        raise OutputError(f"{label}: cannot write: {likely_write_failure(Path(tmp))}") from exc
 
 
 def export_inference(src: str | Path, dst: str | Path, *, outputs=None) -> Path:
@@ -185,7 +205,7 @@ def export_inference(src: str | Path, dst: str | Path, *, outputs=None) -> Path:
     ckpt = read_checkpoint(src)
     model = model_from(ckpt, src)
     kwargs = dict(iteration=int(ckpt.get("iteration", 0)), data=model.data_specs,
-                  inference_precision=model.inference_precision)
+                  inference_precision=model.inference_precision, confidence=ckpt.get("confidence"))
     if outputs is None:
         return save_checkpoint(dst, model, model.train_config, model.sample_config, **kwargs)
     with outputs:

@@ -84,6 +84,7 @@ def summary_figure(
     dpi: int = 110,
     overwrite: bool = True,
     weight_N=None,
+    confidence_N=None,
 ) -> Path:
     """Write the summary figure of a run to ``path`` (format from its suffix, e.g. .png), atomically.
 
@@ -93,6 +94,7 @@ def summary_figure(
     (evenly chosen); ``events``: ``(frame, text)`` pairs, e.g. ``(120, "kidnapped")``.
     ``weight_N``: the estimate's weight per frame; drawn in the lower panel in place of the errors when the
     run has no ground truth (every error NaN), so that a robot's own recording still shows when it was sure.
+    ``confidence_N``: each frame's image confidence (a calibrated checkpoint's), drawn in a strip of its own.
     """
     path = Path(path)
     gt = _as_N3(gt_t_N3, "gt_t_N3")
@@ -134,8 +136,9 @@ def summary_figure(
     # Top-row height follows the scene's aspect (equal axes), so an elongated run wastes no space.
     panel_w = 3.4
     panel_h = float(np.clip(panel_w * (ylim[1] - ylim[0]) / (xlim[1] - xlim[0]), 1.6, 4.5))
-    fig = Figure(figsize=(panel_w * max(ncols, 2), panel_h + 4.0), dpi=dpi, layout="constrained")
-    grid = fig.add_gridspec(2, ncols, height_ratios=[panel_h + 1.0, 2.6])
+    rows = [panel_h + 1.0, 2.6] + ([1.0] if confidence_N is not None else [])
+    fig = Figure(figsize=(panel_w * max(ncols, 2), sum(rows) + 0.4), dpi=dpi, layout="constrained")
+    grid = fig.add_gridspec(len(rows), ncols, height_ratios=rows)
 
     ax = fig.add_subplot(grid[0, 0])
     has_gt = bool(np.isfinite(gt[:, :2]).all(axis=1).any())
@@ -208,6 +211,13 @@ def summary_figure(
     lines = err.get_lines()[:1] + rot.get_lines()[:n_rot_lines + len({k for _, k in minor})]
     err.legend(lines, [ln.get_label() for ln in lines], fontsize=7, loc="lower left", bbox_to_anchor=(0, 1),
                ncols=2, frameon=False)
+    if confidence_N is not None:
+        conf = fig.add_subplot(grid[2, :], sharex=err)
+        conf.fill_between(frames, 0, _as_N(confidence_N, "confidence_N", n), color="#78c8f0", alpha=0.7, lw=0)
+        conf.set_ylim(0, 1.05)
+        conf.set_ylabel("image\nconfidence", fontsize=8)
+        conf.set_xlabel("frame")
+        conf.grid(True, lw=0.3, alpha=0.5)
     if title:
         fig.suptitle(title, fontsize=10)
 

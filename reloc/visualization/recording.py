@@ -58,7 +58,7 @@ from sequences.errors import OutputError
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 
 # Scalar fields of FrameLog, each plotted as plots/<name>.
-SCALAR_NAMES = ("t_err_m", "r_err_deg", "ess", "n_hypotheses", "w_ratio", "n_injected")
+SCALAR_NAMES = ("t_err_m", "r_err_deg", "ess", "n_hypotheses", "w_ratio", "n_injected", "confidence")
 
 # Event kind (first word of an event string, see event_kind) -> TextLog level; anything else is INFO.
 EVENT_LEVELS = {
@@ -122,6 +122,7 @@ class FrameLog:
     n_hypotheses: float | None = None
     w_ratio: float | None = None  # w_fast / w_slow of the augmented MCL
     n_injected: float | None = None
+    confidence: float | None = None  # how familiar the image is to the model, in [0, 1] (calibrated checkpoints)
     events: list[str] = field(default_factory=list)  # e.g. "kidnapped", "converged", "re-injection: 50"
 
 
@@ -175,6 +176,7 @@ def default_blueprint(eye_position_3=None, eye_target_3=None, *, show_grid: bool
         rrb.TimeSeriesView(origin="plots/ess", name="effective sample size"),
         rrb.TimeSeriesView(contents=["plots/n_hypotheses", "plots/n_injected"], name="hypotheses / injected"),
         rrb.TimeSeriesView(origin="plots/w_ratio", name="w_fast / w_slow"),
+        rrb.TimeSeriesView(origin="plots/confidence", name="image confidence"),
     )
     side = rrb.Vertical(
         rrb.Spatial2DView(origin=f"{image_parent(ground_truth)}/image", name="camera"),
@@ -355,9 +357,11 @@ class Recorder:
 
     def _log_series_styles(self) -> None:
         names = {"t_err_m": "t error [m]", "r_err_deg": "R error [deg]", "ess": "ESS",
-                 "n_hypotheses": "hypotheses", "w_ratio": "w_fast / w_slow", "n_injected": "injected"}
+                 "n_hypotheses": "hypotheses", "w_ratio": "w_fast / w_slow", "n_injected": "injected",
+                 "confidence": "confidence"}
         colors = {"t_err_m": (230, 90, 40), "r_err_deg": (60, 140, 230), "ess": (60, 190, 110),
-                  "n_hypotheses": (200, 80, 200), "w_ratio": (220, 190, 40), "n_injected": (240, 240, 240)}
+                  "n_hypotheses": (200, 80, 200), "w_ratio": (220, 190, 40), "n_injected": (240, 240, 240),
+                  "confidence": (120, 200, 240)}
         for key in SCALAR_NAMES:
             self._rec.log(f"plots/{key}", rr.SeriesLines(names=names[key], colors=colors[key]), static=True)
 

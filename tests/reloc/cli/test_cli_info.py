@@ -60,3 +60,27 @@ def test_info_takes_reader_options_in_the_spec_and_intrinsics_as_text(tmp_path, 
     assert "option intrinsics" in err and "fx,fy,cx,cy,width,height" in err and "got 4 values" in err
     assert main(["info", f"{tmp_path / 'scene'}?rate_hz=10", "-o", "rate_hz=5"]) == 2
     assert "given twice" in capsys.readouterr().err
+
+
+def test_a_bag_cut_short_is_one_warning_line_and_the_gap_is_listed(tmp_path, capsys):
+    from tests.sequences.test_mcap_field import robot_events, write_bag
+
+    whole = write_bag(tmp_path / "whole.mcap", robot_events(60, ground_truth=lambda k: True), chunk_size=16000)
+    cut = tmp_path / "run.mcap"
+    cut.write_bytes(whole.read_bytes()[: int(0.9 * whole.stat().st_size)])
+    assert main(["info", str(cut)]) == 0
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"reloc info: warning: {cut}: truncated at byte")
+    assert "frames up to the last complete message" in err[0]
+    assert "ground_truth: all" in captured.out and "odometry gaps: none" in captured.out
+
+
+def test_info_lists_an_odometry_stall(tmp_path, capsys):
+    from tests.sequences.test_mcap_field import robot_events, write_bag
+
+    bag = write_bag(tmp_path / "stall.mcap", robot_events(120, odometry=lambda k: not 40 <= k < 90))
+    assert main(["info", str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert "ground_truth: none" in out and "odometry gaps: 1" in out
+    assert "frames 40-89  (2.333-3.967 s, 1.667 s without odometry)" in out

@@ -29,7 +29,7 @@ PER_FRAME_ENTITIES = [
     "/world/gt_trajectory/open", "/world/est_trajectory/open", "/world/samples", "/world/particles",
     "/world/hypotheses",
     "/plots/t_err_m", "/plots/r_err_deg", "/plots/ess", "/plots/n_hypotheses", "/plots/w_ratio",
-    "/plots/n_injected",
+    "/plots/n_injected", "/plots/confidence",
 ]
 STATIC_ENTITIES = ["/world", "/world/axes", "/world/scene/ceiling"]
 
@@ -80,7 +80,7 @@ def fake_frames(n: int = 20, *, seed: int = 0, image_px: int = 64, n_samples: in
             samples_t_M3=samples, particles_t_N3=particles, particles_w_N=weights, hypotheses=hyps,
             t_err_m=float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3])), r_err_deg=float(rng.uniform(0, 5)),
             ess=float(weights.sum() ** 2 / (weights**2).sum()), n_hypotheses=3, w_ratio=float(rng.uniform(0.5, 1)),
-            n_injected=float(i % 4), events=events))
+            n_injected=float(i % 4), confidence=float(rng.uniform(0.5, 1)), events=events))
     return frames
 
 
