@@ -507,5 +507,5 @@ class ParticleFilter:
         enough = self._place.frames >= c.injection_evidence_frames
         if not n_inj or not enough or belief_support(R, t, w, self._place.T_world_cam, c.belief_gate_m,
                                                      c.evidence_gate_deg) >= c.injection_max_belief_support:
-            return 0, bool(n_inj), pR, pt
+            return 0, bool(n_inj and inj_fraction > 0), pR, pt  # held back: Augmented MCL wanted to inject
         return n_inj, False, pR[mode.members_M], pt[mode.members_M]
