@@ -40,7 +40,10 @@ def _top_down(ax, R_N33, t_N3, *, T_gt_44, modes_K44, nearest_K44, max_arrows: i
     ax.scatter(t_N3[:, 0], t_N3[:, 1], s=3, color="#1b9e77", alpha=0.35, lw=0, label=f"{len(t_N3)} samples")
     step = max(1, len(t_N3) // max_arrows)
     h = _heading_xy(R_N33[::step])
-    span = max(float(np.ptp(t_N3[:, :2], axis=0).max()), 0.5)
+    # Arrows a fixed share of what the panel shows: samples, modes, ground truth and the nearest training poses.
+    shown = [t_N3[:, :2]] + [T[None, :2, 3] if T.ndim == 2 else T[:, :2, 3]
+                             for T in (T_gt_44, modes_K44, nearest_K44) if T is not None and len(T)]
+    span = max(float(np.ptp(np.concatenate(shown), axis=0).max()), 0.05)
     ax.quiver(t_N3[::step, 0], t_N3[::step, 1], h[:, 0], h[:, 1], color="#1b9e77", alpha=0.6, angles="xy",
               scale_units="xy", scale=12 / span, width=0.003)
     if nearest_K44 is not None and len(nearest_K44):
@@ -54,6 +57,9 @@ def _top_down(ax, R_N33, t_N3, *, T_gt_44, modes_K44, nearest_K44, max_arrows: i
         ax.plot(modes_K44[:, 0, 3], modes_K44[:, 1, 3], "x", color="k", ms=8, mew=1.5,
                 label=f"{len(modes_K44)} true modes")
     if T_gt_44 is not None:
+        hg = _heading_xy(T_gt_44[None, :3, :3])
+        ax.quiver(T_gt_44[None, 0, 3], T_gt_44[None, 1, 3], hg[:, 0], hg[:, 1], color="#fc8d62", angles="xy",
+                  scale_units="xy", scale=6 / span, width=0.006)
         ax.plot(*T_gt_44[:2, 3], "*", color="#fc8d62", ms=14, mec="k", mew=0.6, label="ground truth")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
