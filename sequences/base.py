@@ -79,6 +79,9 @@ class Sequence(_AbcSequence):
 
     name: str = "sequence"
     format: str = "unknown"
+    # The evaluation protocol's gamma (the fraction of samples that must be near the truth) where the data defines
+    # one: a synthetic scene's own, kept when it is written to disk; None: the evaluation's default.
+    recall_gamma: float | None = None
 
     @property
     def intrinsics(self) -> Intrinsics:

@@ -83,6 +83,8 @@ def write_folder(seq: Sequence, path: str | Path, *, metadata: dict | None = Non
                "source_format": seq.format, "n_frames": n, "intrinsics": intrinsics.to_dict(),
                "image_pattern": f"{IMAGE_DIR}/{{index:06d}}.png",
                "source": json_safe(seq.info()), "metadata": json_safe(metadata or {})}
+        if seq.recall_gamma is not None:  # the scene's evaluation protocol travels with its frames
+            doc["protocol"] = {"recall_gamma": float(seq.recall_gamma)}
         (tmp / METADATA_FILE).write_text(json.dumps(doc, indent=2) + "\n")
     return path
 
@@ -99,6 +101,7 @@ class FolderSequence(Sequence):
         self.path = path
         self.meta = self._read_metadata(path / METADATA_FILE)
         self.name = str(self.meta.get("name", path.name))
+        self.recall_gamma = self.meta.get("protocol", {}).get("recall_gamma")
         n = self.meta["n_frames"]
         arrays = self._read_arrays(path / ARRAYS_FILE, n)
         apath = path / ARRAYS_FILE
@@ -145,6 +148,10 @@ class FolderSequence(Sequence):
         if doc.get("version") != FORMAT_VERSION:
             raise FormatError(meta_path, f"version {doc.get('version')!r} is not supported (this reader "
                               f"reads version {FORMAT_VERSION})", field="version")
+        protocol = doc.get("protocol", {})
+        gamma = protocol.get("recall_gamma") if isinstance(protocol, dict) else protocol
+        if gamma is not None and not (isinstance(gamma, int | float) and 0 < gamma <= 1):
+            raise FormatError(meta_path, f"expected a fraction in (0, 1], got {gamma!r}", field="protocol.recall_gamma")
         n = doc.get("n_frames")
         if not isinstance(n, int) or n < 1:
             raise FormatError(meta_path, f"expected a positive integer, got {n!r}", field="n_frames")

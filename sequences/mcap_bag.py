@@ -395,7 +395,8 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
             "odometry_from": json.dumps(odometry_from if has_odometry else {}),
             "conventions": "ground truth = T_world_cam (OpenCV/optical camera axes); odometry = cumulative "
                            "camera pose in frame odom (base = camera), identity at the first frame",
-            "source": json.dumps(json_safe(seq.info())), "metadata": json.dumps(json_safe(metadata or {}))})
+            "source": json.dumps(json_safe(seq.info())), "metadata": json.dumps(json_safe(metadata or {})),
+            **({} if seq.recall_gamma is None else {"recall_gamma": repr(float(seq.recall_gamma))})})
         if any(m is not None for m in modes):
             buf = io.BytesIO()
             stacked, counts = pack_modes(modes)
@@ -919,6 +920,11 @@ class McapSequence(Sequence):
         self.depth_max_gap_s = depth_max_gap_s
         self._depth_locs = self._pair_depth(depth, round(depth_max_gap_s * 1e9))
         self.name = meta.get("name") or path.stem
+        try:  # a synthetic scene's evaluation protocol, where the bag was written from one
+            self.recall_gamma = float(meta["recall_gamma"]) if "recall_gamma" in meta else None
+        except ValueError:
+            raise FormatError(path, f"expected a number, got {meta['recall_gamma']!r}",
+                              field=f"metadata {META_NAME}.recall_gamma") from None
         self._damage = self._report_damage(bag)
 
     # -- opening --

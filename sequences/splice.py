@@ -48,6 +48,10 @@ class SplicedSequence(Sequence):
     def intrinsics(self):
         return self.src.intrinsics
 
+    @property
+    def recall_gamma(self):
+        return self.src.recall_gamma
+
     def __len__(self) -> int:
         return len(self.index_N)
 

@@ -37,6 +37,10 @@ class WithoutGroundTruth(Sequence):
     def intrinsics(self):
         return self.src.intrinsics
 
+    @property
+    def recall_gamma(self):
+        return self.src.recall_gamma
+
     def __len__(self) -> int:
         return len(self.src)
 

@@ -50,8 +50,10 @@ DEFAULT_GAMMA = 0.1
 
 
 def protocol_gamma(frames) -> float:
-    """The recall's gamma a data set's protocol uses: its synthetic scene's own (ceiling 0.05), else 0.1."""
-    return getattr(getattr(frames, "scene", None), "recall_gamma", DEFAULT_GAMMA)
+    """The recall's gamma a data set's protocol uses: its synthetic scene's own (ceiling 0.05, also once the scene
+    is written to a folder), else 0.1."""
+    gamma = getattr(frames, "recall_gamma", None)
+    return DEFAULT_GAMMA if gamma is None else float(gamma)
 
 
 def evaluate(model: PosePosterior, frames: Iterable[Frame], *, n: int = 1000, gamma: float = 0.1,

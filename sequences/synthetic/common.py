@@ -96,6 +96,10 @@ class SceneSequence(Sequence):
     def intrinsics(self) -> Intrinsics:
         return self.scene.intrinsics
 
+    @property
+    def recall_gamma(self) -> float:
+        return self.scene.recall_gamma
+
     def __len__(self) -> int:
         return len(self._poses)
 

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from reloc.cli import main
 from sequences import open_sequence
@@ -35,3 +36,16 @@ def test_scene_refuses_to_overwrite_and_bad_field(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bogus" in err[0]
     assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.parametrize("fmt", ["folder", "mcap"])
+def test_a_ceiling_written_to_disk_keeps_its_protocol(tmp_path, fmt):
+    from reloc.data import open_eval_data
+    from reloc.evaluation.evaluate import protocol_gamma
+
+    out = tmp_path / ("views" if fmt == "folder" else "views.mcap")
+    assert main(["scene", "ceiling", "--training", "--frames", "6", "--out", str(out), "--format", fmt]) == 0
+    seq = open_eval_data(str(out))
+    assert protocol_gamma(seq) == 0.05  # the ceiling's, not the default 0.1
+    assert all(f.true_modes_N44 is not None for f in seq)  # and its true modes
+    assert protocol_gamma(open_eval_data(f"{out}?frames=0:3")) == 0.05
