@@ -140,8 +140,8 @@ class FilterConfig:
     # filter injects only once the proposal has named one place, moved by the odometry, on this many consecutive
     # unambiguous frames (within evidence_gate_m / evidence_gate_deg from frame to frame), and only where the
     # belief holds under injection_max_belief_support of its weight (within belief_gate_m), and only from that
-    # place's samples. One
-    # confident frame, or frames whose proposals jump around (a view off the training path), inject nothing.
+    # place's samples. One confident frame, or frames whose proposals jump around (a view off the training path),
+    # inject nothing.
     injection_evidence_frames: int = 0
     evidence_gate_m: float = 0.3
     evidence_gate_deg: float = 20.0
@@ -427,7 +427,8 @@ class ParticleFilter:
             raise FilterError(f"step: dt_s: expected seconds >= 0 or None, got {dt_s!r}")
         if confidence is not None and not (np.isfinite(confidence) and 0 <= confidence <= 1):
             raise FilterError(f"step: confidence: expected a number in [0, 1] or None, got {confidence!r}")
-        power = c.likelihood_power * (1.0 if confidence is None else float(confidence))
+        trust = 1.0 if confidence is None else float(confidence)  # how much this frame's measurement counts
+        power = c.likelihood_power * trust
         R, t = predict(ps.R_N33, ps.t_N3, T, c.motion, self.rng, dt_s)
         t2 = clock()
         log_w = ps.log_w_N
@@ -441,7 +442,6 @@ class ParticleFilter:
             log_w = log_post - log_evidence
             mean_lik = math.exp(log_evidence)
             # A frame trusted less moves the averages less (an unfamiliar view, confidence 0, not at all).
-            trust = 1.0 if confidence is None else float(confidence)
             if self.w_slow is None and trust > 0:
                 self.w_slow = self.w_fast = mean_lik
             if self.w_slow is not None:
@@ -465,9 +465,8 @@ class ParticleFilter:
         if c.injection_evidence_frames > 0 and c.injection != "none":
             n_inj, held_back, inject_R, inject_t = self._evidence(T, pR, pt, R, t, w, inj_fraction)
         elif n_inj and c.injection_min_top_share > 0:
-            m = len(pR) if c.kde_max_samples is None else min(len(pR), c.kde_max_samples)
-            sub = self.rng.choice(len(pR), size=m, replace=False) if m < len(pR) else slice(None)
-            if top_mode_share(pR[sub], pt[sub], c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
+            sR, st = self._proposal_subset(pR, pt)
+            if top_mode_share(sR, st, c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
                 n_inj, held_back = 0, True
         resampled = ess < c.ess_threshold * N or n_inj > 0
         if resampled:
@@ -488,14 +487,21 @@ class ParticleFilter:
                           mean_likelihood=mean_lik, n_samples_used=n_used, evidence_frames=self._place.frames,
                           timings_ms={k: v * 1e3 for k, v in timings.items()})
 
+    def _proposal_subset(self, pR, pt):
+        """Up to ``kde_max_samples`` of the proposal samples, drawn without replacement (all if fewer): what
+        the ambiguity gate and the evidence rule cluster."""
+        m = len(pR) if self.config.kde_max_samples is None else min(len(pR), self.config.kde_max_samples)
+        if m < len(pR):
+            sub = self.rng.choice(len(pR), size=m, replace=False)
+            return pR[sub], pt[sub]
+        return pR, pt
+
     def _evidence(self, T_prev_cur, pR, pt, R, t, w, inj_fraction):
         """The evidence rule (filter/evidence.py): (particles to inject, held back, the samples to inject from)."""
         c = self.config
         mode = None
         if pR is not None and len(pR):
-            m = len(pR) if c.kde_max_samples is None else min(len(pR), c.kde_max_samples)
-            sub = self.rng.choice(len(pR), size=m, replace=False) if m < len(pR) else np.arange(len(pR))
-            pR, pt = pR[sub], pt[sub]
+            pR, pt = self._proposal_subset(pR, pt)
             mode = top_mode(pR, pt, sample_modes(pR, pt, c.mode_cell_m, c.mode_rot_deg))
         self._place.update(T_prev_cur, mode, min_share=c.injection_min_top_share, gate_m=c.evidence_gate_m,
                            gate_deg=c.evidence_gate_deg)

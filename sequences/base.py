@@ -140,6 +140,20 @@ class Sequence(_AbcSequence):
         return f"{type(self).__name__}(name={self.name!r}, frames={len(self)})"
 
 
+class SequenceView(Sequence):
+    """A sequence made from another (``src``): the camera and the evaluation protocol are the source's."""
+
+    src: Sequence
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return self.src.intrinsics
+
+    @property
+    def recall_gamma(self) -> float | None:
+        return self.src.recall_gamma
+
+
 def ground_truth_summary(seq: Sequence) -> str:
     """"all N frames", "none", or "K of N frames" for ``reloc info`` and the run reports."""
     n = len(seq)

@@ -16,11 +16,11 @@ from __future__ import annotations
 import numpy as np
 
 from ._common import OptionError, checked_number
-from .base import Frame, Sequence
+from .base import Frame, Sequence, SequenceView
 from .geometry import invert_T
 
 
-class SplicedSequence(Sequence):
+class SplicedSequence(SequenceView):
     """``stretches`` of ``src`` (each a ``range`` of its frame indices), in order, with a hidden jump per seam."""
 
     format = "spliced"
@@ -43,14 +43,6 @@ class SplicedSequence(Sequence):
         self.seams = list(np.cumsum([len(r) for r in self.stretches])[:-1])  # first frame after each jump
         self.name = name or f"{src.name} spliced " + ", ".join(f"{r.start}:{r.stop}" for r in self.stretches)
         self._poses = np.asarray(src.poses_N44)[self.index_N]
-
-    @property
-    def intrinsics(self):
-        return self.src.intrinsics
-
-    @property
-    def recall_gamma(self):
-        return self.src.recall_gamma
 
     def __len__(self) -> int:
         return len(self.index_N)

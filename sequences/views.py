@@ -13,10 +13,10 @@ from dataclasses import replace
 import numpy as np
 
 from ._common import OptionError
-from .base import Frame, Sequence
+from .base import Frame, Sequence, SequenceView
 
 
-class WithoutGroundTruth(Sequence):
+class WithoutGroundTruth(SequenceView):
     """``src`` with ``T_world_cam`` None (and NaN ``poses_N44`` rows) wherever ``keep_N`` is False (default:
     everywhere). Images, stamps, odometry, depth and kidnap flags are the source's; true modes are dropped
     with the poses they describe."""
@@ -32,14 +32,6 @@ class WithoutGroundTruth(Sequence):
         poses = np.asarray(src.poses_N44, float).copy()
         poses[~self._keep] = np.nan
         self._poses = poses
-
-    @property
-    def intrinsics(self):
-        return self.src.intrinsics
-
-    @property
-    def recall_gamma(self):
-        return self.src.recall_gamma
 
     def __len__(self) -> int:
         return len(self.src)

@@ -205,10 +205,10 @@ def dead_reckoning(T_start_N44: np.ndarray, odometry_N: list, odometry_from_N: l
     """
     n = len(T_start_N44)
     out = np.full((n, 4, 4), np.nan)
-    has_gt = np.flatnonzero(np.all(np.isfinite(T_start_N44), axis=(1, 2)))
-    if len(has_gt) == 0:
+    known = np.flatnonzero(np.all(np.isfinite(T_start_N44), axis=(1, 2)))
+    if len(known) == 0:
         return out
-    k0 = int(has_gt[0])
+    k0 = int(known[0])
     out[k0] = T_start_N44[k0]
     for i in range(k0 + 1, n):
         inc, j = odometry_N[i], odometry_from_N[i]
@@ -220,7 +220,7 @@ def ground_truth_metrics(t_err_N, r_err_N, kidnaps: list[int], has_gt_N: np.ndar
     """``sequence_metrics`` on the frames that have ground truth, with frame numbers of the whole sequence."""
     frames = np.flatnonzero(has_gt_N)
     # A kidnapping on a frame without ground truth counts from the next frame that has it.
-    mapped = sorted({int(np.searchsorted(frames, k)) for k in kidnaps if np.searchsorted(frames, k) < len(frames)})
+    mapped = sorted({int(k) for k in np.searchsorted(frames, kidnaps) if k < len(frames)})
     m = sequence_metrics(t_err_N[frames], r_err_N[frames], mapped, t_thresh_m=cfg.t_thresh_m,
                          r_thresh_deg=cfg.r_thresh_deg, hold=cfg.hold_frames)
 
@@ -232,8 +232,7 @@ def ground_truth_metrics(t_err_N, r_err_N, kidnaps: list[int], has_gt_N: np.ndar
     m["recovered_frames"] = [back(k) for k in m["recovered_frames"]]
     m["recovery_frames"] = [None if j is None else j - k for k, j in zip(m["kidnap_frames"], m["recovered_frames"],
                                                                          strict=True)]
-    m["frames"] = int(len(has_gt_N))
-    m["ground_truth_frames"] = int(len(frames))
+    del m["frames"]  # the frames scored; the run's own count (and ground_truth_frames) the caller holds
     return m
 
 
