@@ -174,3 +174,13 @@ def make_ambiguous(dataset, scene="blue_chairs"):
         pose_file = (seq_dir if where == "inside" else seq_dir.parent) / f"poses_{seq}.txt"
         pose_file.write_text(pose_lines(int(seq[3:]), poses[split]))
     return root, poses
+
+
+def assert_camera_at_123_looking_along_world_x(T: np.ndarray) -> None:
+    """The hand-computed camera of the mapping-tool tests: centre (1, 2, 3), optical axis along world +x, image
+    down along world -z, image right along world -y (OpenCV camera axes)."""
+    assert np.allclose(T[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-12)  # optical axis (OpenCV +z) -> world +x
+    assert np.allclose(T[:3, :3] @ [0, 1, 0], [0, 0, -1], atol=1e-12)  # image down -> world down
+    assert np.allclose(T[:3, :3] @ [1, 0, 0], [0, -1, 0], atol=1e-12)  # image right -> world -y
+    assert np.allclose(T[:3, 3], [1, 2, 3], atol=1e-12)
+    assert np.allclose(T @ [0, 0, 2, 1], [3, 2, 3, 1], atol=1e-12)  # 2 m ahead of the camera

@@ -13,7 +13,7 @@ from sequences.colmap import ColmapSequence
 from sequences.errors import FormatError, MissingDataError, UnknownFormatError
 from sequences.factory import detect_format, open_sequence
 from sequences.geometry import make_T
-from tests.sequences._helpers import H, W, tiny_image, write_image
+from tests.sequences._helpers import H, W, assert_camera_at_123_looking_along_world_x, tiny_image, write_image
 
 # COLMAP's binary model ids (src/colmap/sensor/models.h) of the models these tests write.
 MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3, "OPENCV": 4, "OPENCV_FISHEYE": 5}
@@ -144,11 +144,7 @@ def test_pose_written_by_hand(tmp_path):
     write_text_model(tmp_path / "sparse" / "0", [PINHOLE], [(1, (0.5, 0.5, -0.5, 0.5), (2.0, 3.0, -1.0), 1, "a.png",
                                                              [])])
     T = open_sequence(tmp_path).poses_N44[0]
-    assert np.allclose(T[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-12)  # optical axis (OpenCV +z) -> world +x
-    assert np.allclose(T[:3, :3] @ [0, 1, 0], [0, 0, -1], atol=1e-12)  # image down -> world down
-    assert np.allclose(T[:3, :3] @ [1, 0, 0], [0, -1, 0], atol=1e-12)  # image right -> world -y
-    assert np.allclose(T[:3, 3], [1, 2, 3], atol=1e-12)
-    assert np.allclose(T @ [0, 0, 2, 1], [3, 2, 3, 1], atol=1e-12)  # 2 m ahead of the camera
+    assert_camera_at_123_looking_along_world_x(T)
 
 
 @pytest.mark.parametrize("kind", ["text", "binary"])

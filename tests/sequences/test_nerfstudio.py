@@ -14,7 +14,7 @@ from sequences.errors import FormatError, MissingDataError, UnknownFormatError
 from sequences.factory import detect_format, open_sequence
 from sequences.geometry import make_T
 from sequences.nerfstudio import NerfstudioSequence
-from tests.sequences._helpers import H, W, tiny_image, write_image
+from tests.sequences._helpers import H, W, assert_camera_at_123_looking_along_world_x, tiny_image, write_image
 
 # The format's camera (OpenGL / Blender axes: x right, y up, z backwards) seen from an OpenCV camera
 # (x right, y down, z forward): the same x, the opposite y and z.
@@ -87,11 +87,7 @@ def test_pose_written_by_hand(tmp_path):
     matrix = [[0, 0, -1, 1], [-1, 0, 0, 2], [0, 1, 0, 3], [0, 0, 0, 1]]
     write_json(tmp_path / "transforms.json", {**CAMERA, "frames": [{"file_path": "a.png", "transform_matrix": matrix}]})
     T = open_sequence(tmp_path).poses_N44[0]
-    assert np.allclose(T[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-12)  # optical axis (OpenCV +z) -> world +x
-    assert np.allclose(T[:3, :3] @ [0, 1, 0], [0, 0, -1], atol=1e-12)  # image down -> world down
-    assert np.allclose(T[:3, :3] @ [1, 0, 0], [0, -1, 0], atol=1e-12)  # image right -> world -y
-    assert np.allclose(T[:3, 3], [1, 2, 3], atol=1e-12)
-    assert np.allclose(T @ [0, 0, 2, 1], [3, 2, 3, 1], atol=1e-12)  # 2 m ahead of the camera
+    assert_camera_at_123_looking_along_world_x(T)
 
 
 def test_per_frame_calibrations_are_kept(tmp_path):
