@@ -54,7 +54,7 @@ from reloc.evaluation.metrics import THRESHOLDS, threshold_key
 from reloc.models.checkpoint import configs_from, load_checkpoint, read_checkpoint
 from reloc.outputs import cpu_model
 from reloc.training.train import train
-from sequences.atomic import atomic_output
+from reloc_io import atomic_output
 
 GAMMA = {"ceiling": 0.05, "colors": 0.1, "kitchen": 0.1}  # the paper's gamma for its ceiling scene; 0.1 elsewhere
 # Method rows: (model class in reloc.models.METHODS, ModelConfig overrides). The paper's CVAE as written drops

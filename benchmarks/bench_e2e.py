@@ -25,7 +25,8 @@ from reloc.inference.engines import ENGINES, set_default_engine
 from reloc.localization.pipeline import LocalizeConfig, localize
 from reloc.localization.sources import open_sample_source
 from reloc.outputs import cpu_model
-from reloc.visualization.recording import RecordingConfig, make_recorder
+from reloc.visualization.recording_content import RecordingConfig
+from reloc.visualization.recording_lifecycle import make_recorder
 from sequences.base import Sequence
 from sequences.synthetic import make_scene
 

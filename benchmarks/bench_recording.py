@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from reloc.visualization.recording import FrameLog, RecordingConfig, make_recorder
+from reloc.visualization.recording_content import FrameLog, RecordingConfig
+from reloc.visualization.recording_lifecycle import make_recorder
 from sequences.base import Intrinsics
 
 

@@ -37,8 +37,8 @@ from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation
 
 from reloc.outputs import cpu_model, provenance
+from reloc_io import atomic_output
 from sequences import open_sequence
-from sequences.atomic import atomic_output
 from sequences.mcap_bag import write_mcap
 from sequences.tum import read_tum, write_tum
 from sequences.views import WithoutGroundTruth

@@ -31,8 +31,8 @@ import torch
 from reloc.localization.pipeline import LocalizeConfig, localize
 from reloc.localization.sources import open_sample_source
 from reloc.outputs import cpu_model, provenance
+from reloc_io import atomic_output
 from sequences import open_sequence
-from sequences.atomic import atomic_output
 from sequences.mcap_bag import write_mcap
 from sequences.splice import SplicedSequence
 

@@ -21,7 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sequences.atomic import atomic_output  # noqa: E402
+from reloc_io import atomic_output  # noqa: E402
 
 METRICS = (("recall@0.3m/20°", lambda e: e["recall"]["0.3m_20deg"]), ("mode coverage", lambda e: e["mode_coverage"]),
            ("mode precision", lambda e: e["mode_precision"]))

@@ -34,7 +34,7 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from reloc.errors import RelocError  # noqa: E402
 from reloc.evaluation.metrics import MODE_THRESHOLD, THRESHOLDS, nearest_pose, threshold_key, within  # noqa: E402
-from sequences.atomic import atomic_output  # noqa: E402
+from reloc_io import OutputError, atomic_output  # noqa: E402
 from sequences.errors import SequenceError  # noqa: E402
 
 KEYS = [threshold_key(*t) for t in THRESHOLDS]
@@ -279,7 +279,7 @@ def main() -> int:
 
             torch.set_num_threads(args.threads)
             save(draw_samples(checkpoints, args.view_data, args.view, args.n, args.seed), args.samples_out)
-    except (PlotInputError, RelocError, SequenceError) as exc:
+    except (PlotInputError, OutputError, RelocError, SequenceError) as exc:
         ap.error(str(exc))
     return 0
 

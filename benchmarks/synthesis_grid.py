@@ -25,7 +25,7 @@ from reloc.config import SynthesisConfig
 from reloc.data import open_data
 from reloc.outputs import provenance
 from reloc.training.synthesis import camera_motion, depth_view, fill_invalid, resize_frame, rotation_view, synthesize
-from sequences.atomic import atomic_output
+from reloc_io import atomic_output
 from sequences.geometry import rotation_angle
 
 MAGENTA = (255, 0, 255)

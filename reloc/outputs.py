@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sequences.atomic import atomic_output
+from reloc_io import atomic_output
 
 
 def write_json(path: str | Path, data: dict) -> None:

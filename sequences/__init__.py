@@ -9,7 +9,7 @@ import importlib
 _EXPORTS = {
     "Frame": "base", "Intrinsics": "base", "Sequence": "base",
     "SequenceError": "errors", "FormatError": "errors", "MissingDataError": "errors",
-    "UnknownFormatError": "errors", "OutputExistsError": "errors", "OutputError": "errors",
+    "UnknownFormatError": "errors",
     "open_sequence": "factory", "detect_format": "factory", "summarize": "factory",
     "write_sequence": "writers",
 }

@@ -1,6 +1,8 @@
 """Exceptions raised by the sequence readers and writers.
 
-Library code raises these; the CLI turns them into one-line messages and exit code 2.
+Library code raises these; the CLI turns them into one-line messages and exit code 2. An output that cannot be
+written (it exists, it is an input, no space) raises ``reloc_io.errors.OutputError`` instead, from the output
+policy that the writers share with every command.
 """
 
 from __future__ import annotations
@@ -36,11 +38,3 @@ class MissingDataError(SequenceError):
 
 class UnknownFormatError(SequenceError):
     """No reader recognises the path."""
-
-
-class OutputError(SequenceError):
-    """An output cannot be written: it is an input, a directory is in the way, no permission, no space."""
-
-
-class OutputExistsError(OutputError, FileExistsError):
-    """An output path already exists and overwriting was not asked for."""

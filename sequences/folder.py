@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from reloc_io import atomic_output
+
 from ._common import check_image, encode_image, json_safe, pack_modes, read_image_rgb, unpack_modes
-from .atomic import atomic_output
 from .base import Frame, Intrinsics, Sequence
 from .errors import FormatError, MissingDataError, SequenceError
 from .geometry import check_pose

@@ -83,6 +83,8 @@ from mcap_ros2.writer import Writer as Ros2Writer
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from reloc_io import atomic_output
+
 from ._common import (
     DEFAULT_ODOMETRY_NOISE,
     OptionError,
@@ -94,7 +96,6 @@ from ._common import (
     pack_modes,
     unpack_modes,
 )
-from .atomic import atomic_output
 from .base import Frame, Intrinsics, Sequence, ground_truth_summary
 from .errors import FormatError, MissingDataError, SequenceError
 from .geometry import check_pose, check_quat, invert_T, make_T

@@ -44,7 +44,7 @@ takes 0.1 ms, where mcap_ros2's generic encoder takes a quarter of a second. A m
 
 The file is written under a temporary name beside ``path`` and renamed into place by ``close()`` (or the end of
 a ``with`` block); an exception inside the ``with``, or ``abort()``, removes the temporary, so nothing is ever
-left at ``path`` half-written. Inside an ``atomic.OutputSet``, pass its ``tmp(flag)`` path with
+left at ``path`` half-written. Inside a ``reloc_io.OutputSet``, pass its ``tmp(flag)`` path with
 ``overwrite=True`` (that temporary already exists).
 """
 
@@ -67,8 +67,9 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from scipy.spatial.transform import Rotation
 
+from reloc_io import atomic_output, output_error
+
 from ._common import OptionError, checked_option
-from .atomic import atomic_output, output_error
 from .errors import FormatError, MissingDataError
 from .geometry import check_pose, invert_T
 from .mcap_bag import BagRecords, full_name, ros2msg_schema

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .atomic import atomic_output
+from reloc_io import atomic_output
+
 from .errors import FormatError
 
 

@@ -1,15 +1,17 @@
 """The package layout's rules, read from the source: no import circles, nothing below the CLI imports it,
-filter/ and sequences/ stay below reloc/."""
+filter/ and sequences/ stay below reloc/, and reloc_io/ (the output policy) is the bottom: it imports no other
+package of the project, only the standard library, and no module outside it defines the policy's helpers."""
 
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("reloc", "filter", "sequences")
+PACKAGES = ("reloc", "reloc_io", "filter", "sequences")
 
 
 def module_name(path: Path) -> str:
@@ -17,8 +19,8 @@ def module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def imports_of(path: Path) -> set[str]:
-    """Every project module ``path`` imports, at any depth of its code (function-level imports count too)."""
+def all_imports_of(path: Path) -> set[str]:
+    """Every module ``path`` imports, at any depth of its code (function-level imports count too)."""
     name = module_name(path)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found = set()
@@ -33,7 +35,12 @@ def imports_of(path: Path) -> set[str]:
                 mod = node.module or ""
             found.add(mod)
             found.update(f"{mod}.{a.name}" for a in node.names)  # `from pkg import module`
-    return {m for m in found if m.split(".")[0] in PACKAGES}
+    return found
+
+
+def imports_of(path: Path) -> set[str]:
+    """Every project module ``path`` imports (see ``all_imports_of``)."""
+    return {m for m in all_imports_of(path) if m.split(".")[0] in PACKAGES}
 
 
 def graph() -> dict[str, set[str]]:
@@ -46,6 +53,8 @@ def test_the_graph_is_read_from_real_modules():
     assert "filter" in g["reloc.localization.pipeline"]  # `from filter import ParticleFilter`
     assert "reloc.models.cvae" in g["reloc.models"]
     assert "reloc.cli.args" in g["reloc.cli.train"] or "reloc.cli.args" in g["reloc.cli.localize"]
+    assert "reloc_io" in g["sequences.folder"]  # `from reloc_io import atomic_output`
+    assert "reloc_io.atomic" in g["reloc_io"]
 
 
 def _cycle(g: dict[str, set[str]]) -> list[str] | None:
@@ -81,7 +90,7 @@ def test_a_circle_is_found_where_there_is_one():
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
 
 
-@pytest.mark.parametrize("rule", ["cli", "filter", "sequences"])
+@pytest.mark.parametrize("rule", ["cli", "filter", "sequences", "reloc_io"])
 def test_layers(rule):
     bad = []
     for name, deps in graph().items():
@@ -90,8 +99,46 @@ def test_layers(rule):
                 bad.append((name, dep))
             if rule == "filter" and name.startswith("filter") and not dep.startswith(("filter", "sequences.geometry")):
                 bad.append((name, dep))
-            if rule == "sequences" and name.startswith("sequences") and not dep.startswith("sequences"):
+            if rule == "sequences" and name.startswith("sequences") and not dep.startswith(("sequences", "reloc_io")):
                 bad.append((name, dep))
+            if rule == "reloc_io" and in_package(name, "reloc_io") and not in_package(dep, "reloc_io"):
+                bad.append((name, dep))
+    assert not bad
+
+
+def in_package(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
+def test_reloc_io_imports_only_the_standard_library():
+    """The bottom of the graph: whatever it imports is there for every layer above, and costs nothing to load."""
+    bad = {(module_name(path), m) for path in (ROOT / "reloc_io").rglob("*.py") for m in all_imports_of(path)
+           if not in_package(m, "reloc_io") and m.split(".")[0] not in sys.stdlib_module_names}
+    assert not bad
+
+
+def _defined_names(path: Path, *, nested: bool = True) -> set[str]:
+    """The functions and classes ``path`` defines (also inside functions and classes with ``nested``) and the names
+    it assigns at the top level."""
+    tree = ast.parse(path.read_text())
+    nodes = ast.walk(tree) if nested else tree.body
+    names = {n.name for n in nodes if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef)}
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) \
+            else []
+        names.update(t.id for t in targets if isinstance(t, ast.Name))
+    return names
+
+
+def test_the_output_policy_has_one_home():
+    """``atomic_output``, ``OutputSet``, ``check_output``, ``OutputError``, ... are defined in reloc_io/ only, and
+    no module elsewhere is named ``atomic`` (one re-exporting them would be a second door to the same policy)."""
+    policy = {n for path in (ROOT / "reloc_io").rglob("*.py") for n in _defined_names(path, nested=False)
+              if not n.startswith("_")}
+    assert {"atomic_output", "OutputSet", "check_output", "OutputError", "OutputExistsError"} <= policy
+    elsewhere = [p for d in (*PACKAGES, "benchmarks", "tests") if d != "reloc_io" for p in (ROOT / d).rglob("*.py")]
+    assert not [p.relative_to(ROOT).as_posix() for p in elsewhere if p.stem == "atomic"]
+    bad = {(p.relative_to(ROOT).as_posix(), n) for p in elsewhere for n in _defined_names(p) & policy}
     assert not bad
 
 

@@ -15,9 +15,10 @@ from filter.errors import FilterError
 from reloc.cli import signals
 from reloc.errors import RecordingWedgedError, RelocError
 from reloc.outputs import set_command
+from reloc_io import OutputError
 from sequences.errors import SequenceError
 
-KNOWN_ERRORS = (SequenceError, RelocError, FilterError)
+KNOWN_ERRORS = (SequenceError, OutputError, RelocError, FilterError)
 DESCRIPTION = ("cvae-reloc: probabilistic visual relocalization among repetitive structure (a CVAE pose "
                "posterior and a particle filter). `reloc COMMAND --help` for each command.")
 # Order is the order shown in `reloc --help`.

@@ -179,7 +179,7 @@ def add_overwrite_arg(p) -> None:
 
 def output_set(args, outputs: dict, inputs: dict, **kwargs):
     """The run's outputs (``{flag: path}``), checked against ``--overwrite`` and its inputs before any work
-    (``sequences.atomic.OutputSet``)."""
-    from sequences.atomic import OutputSet
+    (``reloc_io.OutputSet``)."""
+    from reloc_io import OutputSet
 
     return OutputSet(outputs, inputs=inputs, overwrite=getattr(args, "overwrite", False), **kwargs)

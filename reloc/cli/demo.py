@@ -8,7 +8,7 @@ from pathlib import Path
 
 def add_parser(sub) -> argparse.ArgumentParser:
     from reloc.cli.args import positive_int
-    from reloc.visualization.recording import add_rerun_args
+    from reloc.cli.recording_args import add_rerun_args
 
     p = sub.add_parser("demo", help="localize a kidnapped robot under a repetitive ceiling with the shipped CVAE")
     p.add_argument("--out", type=Path, default=Path("demo_out"))
@@ -25,9 +25,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     from reloc.cli.args import fmt, print_rows
+    from reloc.cli.recording_args import recording_config_from_args
     from reloc.errors import InputError
     from reloc.localization.demo import DemoConfig, run_demo, shipped_provenance
-    from reloc.visualization.recording import recording_config_from_args
 
     if args.iters is not None and not args.retrain:
         raise InputError(f"--iters {args.iters}: only with --retrain (the shipped checkpoint is already trained)")

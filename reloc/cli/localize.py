@@ -25,7 +25,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         positive_int,
         seed,
     )
-    from reloc.visualization.recording import add_rerun_args
+    from reloc.cli.recording_args import add_rerun_args
 
     p = sub.add_parser("localize", help="particle-filter localization over a sequence")
     p.add_argument("--checkpoint", required=True,
@@ -118,9 +118,10 @@ def _bag_writer(args, outputs, seq):
 
 def _run(args, fcfg, outputs) -> dict:
     from reloc.cli.args import check_filter_resources
+    from reloc.cli.recording_args import recording_config_from_args
     from reloc.localization.pipeline import LocalizeConfig, localize, log_scene, write_outputs
     from reloc.localization.sources import open_localize_sequence, open_sample_source
-    from reloc.visualization.recording import make_recorder, recording_config_from_args
+    from reloc.visualization.recording_lifecycle import make_recorder
 
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, seed=args.seed,

@@ -75,7 +75,7 @@ def check_args(args) -> dict:
 def run(args) -> int:
     overrides = check_args(args)
     from reloc.errors import InputError
-    from sequences.atomic import check_output
+    from reloc_io import check_output
 
     fmt = args.format or ("mcap" if args.out.suffix == ".mcap" else "folder")
     check_output(args.out, flag="--out", overwrite=args.overwrite, directory=fmt == "folder")

@@ -1,5 +1,5 @@
 """SIGTERM and SIGHUP end a command the way Ctrl-C does: as an exception, so that every ``with`` block that
-holds a temporary output (``sequences.atomic``) removes it before the process exits. Python's default for
+holds a temporary output (``reloc_io.atomic``) removes it before the process exits. Python's default for
 SIGTERM is to die at once, leaving temporaries behind."""
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ def run(args) -> int:
     from reloc.errors import InputError
     from reloc.models.checkpoint import yaml_path
     from reloc.training.train import train
-    from sequences.atomic import check_output
+    from reloc_io import check_output
 
     if args.config is not None:  # the other inputs (--data, --val, --backbone-weights) are checked by train()
         for path in (args.out, yaml_path(args.out)):

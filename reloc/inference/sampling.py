@@ -225,7 +225,7 @@ def sample(model: PosePosterior, images, n: int = 1000, *, precision: str = "fp3
 def save_samples(path, R_N33: np.ndarray, t_N3: np.ndarray, *, T_gt_44: np.ndarray | None = None,
                  true_modes_N44: np.ndarray | None = None) -> None:
     """Write samples (and the ground truth and true modes when known) to an .npz file, atomically."""
-    from sequences.atomic import atomic_output
+    from reloc_io import atomic_output
 
     arrays = {"R_N33": R_N33, "t_N3": t_N3}
     if T_gt_44 is not None:

@@ -17,8 +17,7 @@ from pathlib import Path
 from reloc.config import ModelConfig, SampleConfig, TrainConfig, load_recipe
 from reloc.errors import InputError
 from reloc.localization.pipeline import LocalizeConfig
-from sequences.atomic import OutputSet
-from sequences.errors import OutputError
+from reloc_io import OutputError, OutputSet
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 SHIPPED_CHECKPOINT = ASSETS / "demo_ceiling.pt"
@@ -98,7 +97,7 @@ def _run_demo(out, outputs, cfg, device, retrain, progress, recorder_kwargs) -> 
     from reloc.models.checkpoint import load_checkpoint, read_checkpoint
     from reloc.outputs import provenance, write_json
     from reloc.training.train import train
-    from reloc.visualization.recording import make_recorder
+    from reloc.visualization.recording_lifecycle import make_recorder
     from sequences.synthetic import make_scene
 
     dev = resolve_device(device)

@@ -54,7 +54,7 @@ from reloc.models.checkpoint import (
 from reloc.models.resnet import load_torchvision_weights
 from reloc.outputs import provenance
 from reloc.training.streams import augment, make_stream
-from sequences.atomic import check_output
+from reloc_io import check_output
 
 BF16_RECALL_TOLERANCE = 0.01
 SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4, "critic": 5, "critic_pool": 6,

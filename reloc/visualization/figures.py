@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from reloc.errors import InputError
-from sequences.atomic import atomic_output
+from reloc_io import atomic_output
 
 GT_COLOR = "#28c850"
 EST_COLOR = "#e63cc8"
@@ -55,7 +55,7 @@ def _pick_snapshots(snapshots: Mapping, k: int, first_frames: Sequence[int] = ()
 
 
 def _event_kind(text: str) -> str:
-    """First word, lower case, as reloc.visualization.recording.event_kind (not imported: that module loads rerun)."""
+    """First word, lower case, as reloc.visualization.recording_content.event_kind (not imported: it loads rerun)."""
     m = re.match(r"\s*([\w-]+)", text)
     return m.group(1).lower() if m else ""
 

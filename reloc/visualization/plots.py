@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from reloc.errors import InputError
-from sequences.atomic import atomic_output
+from reloc_io import atomic_output
 
 AXES = ("x", "y", "z", "yaw")  # world translation axes (m), and heading about world z (deg)
 

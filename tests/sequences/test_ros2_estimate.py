@@ -14,8 +14,9 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
 
+from reloc_io import OutputExistsError
 from sequences._common import OptionError
-from sequences.errors import FormatError, MissingDataError, OutputExistsError
+from sequences.errors import FormatError, MissingDataError
 from sequences.geometry import make_T
 from sequences.mcap_bag import McapSequence, full_name, ros2msg_schema, write_mcap
 from sequences.ros2_estimate import META_NAME, TYPES, EstimateBagWriter, EstimateTopics

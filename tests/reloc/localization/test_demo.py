@@ -6,7 +6,7 @@ from reloc.evaluation.evaluate import evaluate, protocol_gamma
 from reloc.localization.demo import SHIPPED_CHECKPOINT, DemoConfig, run_demo, shipped_provenance
 from reloc.localization.pipeline import LocalizeConfig
 from reloc.models.checkpoint import load_checkpoint
-from sequences.errors import OutputExistsError
+from reloc_io import OutputExistsError
 from sequences.synthetic import make_scene
 
 needs_shipped = pytest.mark.skipif(not SHIPPED_CHECKPOINT.is_file(), reason="no shipped demo checkpoint")

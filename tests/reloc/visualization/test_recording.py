@@ -11,15 +11,9 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from reloc.visualization.recording import (
-    FrameLog,
-    NullRecorder,
-    Recorder,
-    RecordingError,
-    add_rerun_args,
-    make_recorder,
-    make_recorder_from_args,
-)
+from reloc.cli.recording_args import add_rerun_args, make_recorder_from_args
+from reloc.visualization.recording_content import FrameLog, RecordingError
+from reloc.visualization.recording_lifecycle import NullRecorder, Recorder, make_recorder
 from sequences.base import Intrinsics
 
 RERUN_CLI = Path(sys.executable).with_name("rerun")
@@ -193,7 +187,7 @@ def _pt(p) -> tuple[float, ...]:
 def test_trajectory_in_blocks_shows_exactly_the_path_so_far(tmp_path):
     """With blocks of 4 points, at every frame the viewer draws exactly the segments up to that frame, none across
     the kidnapping (frame 10), and closed blocks are sent once."""
-    from reloc.visualization.recording import RecordingConfig
+    from reloc.visualization.recording_content import RecordingConfig
 
     frames = fake_frames(20)
     path = tmp_path / "blocks.rrd"
@@ -211,7 +205,7 @@ def test_trajectory_in_blocks_shows_exactly_the_path_so_far(tmp_path):
 
 def test_trajectory_rows_grow_linearly(tmp_path):
     """300 frames send O(frames x block) trajectory points, not the whole path each frame (45 150 points)."""
-    from reloc.visualization.recording import RecordingConfig
+    from reloc.visualization.recording_content import RecordingConfig
 
     frames = fake_frames(300, image_px=16, n_samples=4, n_particles=4)
     path = tmp_path / "long.rrd"
@@ -230,7 +224,7 @@ def test_trajectory_rows_grow_linearly(tmp_path):
 
 
 def test_heavy_entities_every_nth_frame_and_at_events(tmp_path):
-    from reloc.visualization.recording import RecordingConfig
+    from reloc.visualization.recording_content import RecordingConfig
 
     frames = fake_frames(20)  # events at frames 3 (converged) and 10 (kidnapped)
     path = tmp_path / "sparse.rrd"
@@ -390,7 +384,7 @@ def test_recorder_dropped_without_close_leaves_no_temp_file(tmp_path):
 
 
 def test_event_levels_follow_the_event_kind(run_rrd):
-    from reloc.visualization.recording import event_kind
+    from reloc.visualization.recording_content import event_kind
 
     assert event_kind("kidnapped (ground truth: carried away)") == "kidnapped"
     assert event_kind("re-injection: 50 particles") == "re-injection"

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from reloc.visualization.recording import make_recorder
+from reloc.visualization.recording_lifecycle import make_recorder
 
 from .test_recording import fake_frames, write_run
 

@@ -7,8 +7,7 @@ import sys
 
 import pytest
 
-from sequences.atomic import OutputSet, atomic_output, check_output
-from sequences.errors import OutputError, OutputExistsError
+from reloc_io import OutputError, OutputExistsError, OutputSet, atomic_output, check_output
 
 
 def listing(d):
@@ -80,7 +79,7 @@ def test_an_unwritable_folder_is_refused_up_front(tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o555)
-    code = ("import sys; from sequences.atomic import check_output\n"
+    code = ("import sys; from reloc_io import check_output\n"
             "try:\n    check_output(sys.argv[1], flag='--json')\nexcept Exception as e:\n    print(e)")
     cmd = [sys.executable, "-c", code, str(ro / "a.json")]
     if os.geteuid() == 0:  # without CAP_DAC_OVERRIDE root obeys the permission bits too
@@ -97,7 +96,7 @@ def _limit_file_size():
 
 def test_a_failed_write_is_one_error_naming_the_final_path_and_leaves_nothing(tmp_path):
     """ulimit -f stands in for a full disk: the write fails with EFBIG (Python ignores SIGXFSZ)."""
-    code = ("import sys\nfrom sequences.atomic import OutputSet, atomic_output\n"
+    code = ("import sys\nfrom reloc_io import OutputSet, atomic_output\n"
             "try:\n    with OutputSet({'--json': sys.argv[1]}) as o:\n"
             "        o.tmp('--json').write_bytes(b'x' * 5000)\n"
             "        o.commit()\nexcept Exception as e:\n    print(type(e).__name__, e)\n"

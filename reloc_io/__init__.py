@@ -1,0 +1,22 @@
+"""The output policy of every command, at the bottom of the import graph: it imports no other package of the
+project (the standard library only), so every layer (``sequences/``, ``reloc/``, the CLI, the benchmarks) may
+use it.
+
+``reloc_io.atomic``: outputs checked before any work (nothing that exists is replaced unasked; an output is never
+an input of its run), written under temporary names and renamed into place together. ``reloc_io.errors``:
+``OutputError`` and ``OutputExistsError``.
+"""
+
+from .atomic import (
+    OutputSet,
+    atomic_output,
+    check_output,
+    describe_os_error,
+    likely_write_failure,
+    output_error,
+    room_left,
+)
+from .errors import OutputError, OutputExistsError
+
+__all__ = ["OutputSet", "atomic_output", "check_output", "describe_os_error", "likely_write_failure",
+           "output_error", "room_left", "OutputError", "OutputExistsError"]
