@@ -1,7 +1,8 @@
 """Filter settings side by side on the very same samples: kidnapped ceiling runs, or recorded bags.
 
 Each ``--variant NAME=OVERRIDES`` is a set of ``FilterConfig`` overrides in YAML flow style (``{}`` for the
-defaults; ``use_confidence: false`` turns off the image confidence of a calibrated checkpoint), e.g.
+defaults; ``use_confidence: false`` turns off the image confidence of a calibrated checkpoint,
+``use_measurement_noise: false`` its measured measurement noise), e.g.
 ``old='{injection_evidence_frames: 0, lost_likelihood: 0}'``. Every variant sees the same per-frame samples
 (one caching sample source per sequence), so differences are the filter's alone.
 
@@ -36,8 +37,8 @@ from reloc.localization.kidnap import summarize_runs
 from reloc.localization.pipeline import LocalizeConfig, localize
 from reloc.localization.sources import open_sample_source
 from reloc.outputs import cpu_model, provenance
+from reloc_io import atomic_output
 from sequences import open_sequence
-from sequences.atomic import atomic_output
 
 
 def variant(text: str) -> tuple[str, dict]:
@@ -48,7 +49,9 @@ def variant(text: str) -> tuple[str, dict]:
 def configs(overrides: dict, samples: int) -> LocalizeConfig:
     o = dict(overrides)
     use_confidence = o.pop("use_confidence", True)
-    return LocalizeConfig(n_samples=samples, filter=FilterConfig(**o), use_confidence=use_confidence)
+    use_noise = o.pop("use_measurement_noise", True)
+    return LocalizeConfig(n_samples=samples, filter=FilterConfig(**o), use_confidence=use_confidence,
+                          use_measurement_noise=use_noise)
 
 
 def pooled(rows: list[dict], key: str, frames_key: str) -> float | None:

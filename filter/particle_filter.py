@@ -153,6 +153,9 @@ class FilterConfig:
     # same low level, and w_fast / w_slow returns to 1.
     lost_likelihood: float = 0.0
     evidence_injection: float = 0.25
+    # True: Augmented MCL's own injections also wait for the evidence (the rule replaces the book's); False: they
+    # go on as without the rule (with the ambiguity gate), and the evidence rule injects besides them.
+    augmented_needs_evidence: bool = True
     # --- resampling
     resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
     resample_backend: str = "numpy"  # "numpy" (vectorised, same draws) | "filterpy" (see resample.py)
@@ -462,12 +465,18 @@ class ParticleFilter:
         n_inj = int(round(inj_fraction * N)) if pR is not None and len(pR) else 0
         held_back = False
         inject_R, inject_t = pR, pt
-        if c.injection_evidence_frames > 0 and c.injection != "none":
+        evidence = c.injection_evidence_frames > 0 and c.injection != "none"
+        if evidence and c.augmented_needs_evidence:
             n_inj, held_back, inject_R, inject_t = self._evidence(T, pR, pt, R, t, w, inj_fraction)
-        elif n_inj and c.injection_min_top_share > 0:
-            sR, st = self._proposal_subset(pR, pt)
-            if top_mode_share(sR, st, c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
-                n_inj, held_back = 0, True
+        else:
+            if n_inj and c.injection_min_top_share > 0:
+                sR, st = self._proposal_subset(pR, pt)
+                if top_mode_share(sR, st, c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
+                    n_inj, held_back = 0, True
+            if evidence:  # the evidence rule besides Augmented MCL: the larger injection of the two
+                n_ev, _, eR, et = self._evidence(T, pR, pt, R, t, w, 0.0)
+                if n_ev > n_inj:
+                    n_inj, held_back, inject_R, inject_t = n_ev, False, eR, et
         resampled = ess < c.ess_threshold * N or n_inj > 0
         if resampled:
             idx = resample_indexes(w, self.rng, c.resample_method, c.resample_backend)

@@ -21,8 +21,9 @@ from filter.se3 import chordal_mean
 from reloc.errors import InputError
 from reloc.evaluation.trajectory import pose_errors, sequence_metrics, unseen_jump
 from reloc.outputs import provenance, write_json
-from reloc.visualization.recording import FrameLog, NullRecorder
-from sequences.atomic import OutputSet
+from reloc.visualization.recording_content import FrameLog
+from reloc.visualization.recording_lifecycle import NullRecorder
+from reloc_io import OutputSet
 from sequences.base import Frame, Sequence
 from sequences.tum import write_tum
 
@@ -51,6 +52,9 @@ class LocalizeConfig:
     # Temper each frame's likelihood by the image's familiarity (a calibrated checkpoint's, reloc.inference.
     # confidence); False: every frame counts fully, as without a calibration.
     use_confidence: bool = True
+    # Fit the filter's kernel width and likelihood power to the model's measured error (a checkpoint calibrated
+    # with held-out frames, reloc.inference.measurement_noise); False: the filter settings as given.
+    use_measurement_noise: bool = True
 
     def __post_init__(self):
         if self.proposal not in PROPOSALS:
@@ -260,6 +264,9 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     if n == 0:
         raise InputError(f"{seq.name}: the sequence has no frames")
     fcfg = cfg.filter_config()
+    noise = getattr(getattr(samples, "model", None), "measurement_noise", None)
+    if noise is not None and cfg.use_measurement_noise:
+        fcfg = noise.apply(fcfg)
     pf = ParticleFilter(fcfg, rng=np.random.default_rng([cfg.seed, 11]))
     uniform_rng = np.random.default_rng([cfg.seed, 13])
     lo, hi = box if box is not None else (scene_box(seq) if cfg.proposal == "uniform" else (None, None))
@@ -376,6 +383,10 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         "ground_truth_frames": int(has_gt.sum()),
         "proposal": cfg.proposal,
         "injection": fcfg.injection,
+        # The measurement model the filter ran with: the settings', or fitted to the model's measured error.
+        "measurement": {"bandwidth_trans_m": fcfg.bandwidth_trans_m, "bandwidth_rot_deg": fcfg.bandwidth_rot_deg,
+                        "likelihood_power": fcfg.likelihood_power,
+                        "calibrated": noise is not None and cfg.use_measurement_noise},
         "particles": fcfg.n_particles,
         "samples_per_frame": cfg.n_samples,
         "seconds_per_frame": elapsed / n,

@@ -5,7 +5,8 @@ A checkpoint is a ``torch.save`` dict: ``format``, ``format_version``, ``method`
 ``model_state``, and for resuming ``optimizer_state``,
 ``iteration``, ``rng`` (every generator's state), ``history`` (logged losses and validation recalls);
 plus ``inference_precision`` (the bf16 decision, see reloc.inference.sampling), ``data`` (the training specs) and,
-once ``reloc calibrate`` has run, ``confidence`` (how familiar an image is, reloc.inference.confidence).
+once ``reloc calibrate`` has run, ``confidence`` (how familiar an image is, reloc.inference.confidence) and,
+calibrated on held-out frames, ``measurement_noise`` (how wrong its samples are, reloc.inference.measurement_noise).
 It is written atomically, with the configuration also as YAML beside it (``CKPT.yaml``); a failed write
 (no space, no permission) leaves the previous file as it was and raises OutputError naming the path.
 Loading uses ``weights_only=True``: a checkpoint can hold tensors and plain data, never code. Weights holding
@@ -23,8 +24,7 @@ from reloc.config import ModelConfig, SampleConfig, TrainConfig, from_dict, to_d
 from reloc.errors import CheckpointError, RelocError
 from reloc.models import METHODS, build_model
 from reloc.models.base import PoseNormalization, PosePosterior
-from sequences.atomic import atomic_output, likely_write_failure
-from sequences.errors import OutputError
+from reloc_io import OutputError, atomic_output, likely_write_failure
 
 FORMAT = "cvae-reloc-checkpoint"
 FORMAT_VERSION = 1
@@ -48,7 +48,8 @@ def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConf
                     optimizer: torch.optim.Optimizer | None = None, rng: dict | None = None,
                     history: dict | None = None, data: list[str] | None = None,
                     inference_precision: str = "fp32", yaml_to: str | Path | None = None,
-                    label: str | None = None, confidence: dict | None = None) -> Path:
+                    label: str | None = None, confidence: dict | None = None,
+                    measurement_noise: dict | None = None) -> Path:
     """Write ``path`` (and ``path.yaml``, or ``yaml_to``, with the configuration) atomically; refuses
     non-finite weights. ``label``: how errors name the file (when ``path`` is a run's temporary name)."""
     path = Path(path)
@@ -70,7 +71,8 @@ def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConf
     }
     payload = dict(meta, model_state={k: v.detach().cpu() for k, v in model.state_dict().items()},
                    optimizer_state=optimizer.state_dict() if optimizer is not None else None,
-                   rng=rng or {}, history=history or {}, confidence=confidence)
+                   rng=rng or {}, history=history or {}, confidence=confidence,
+                   measurement_noise=measurement_noise)
     with atomic_output(path) as tmp:
         try:
             torch.save(payload, tmp)
@@ -176,6 +178,14 @@ def model_from(ckpt: dict, path: str | Path) -> PosePosterior:
             model.familiarity = Familiarity.from_dict(ckpt["confidence"])
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise CheckpointError(f"{path} [confidence]: unreadable calibration ({exc})") from None
+    model.measurement_noise = None  # reloc.inference.measurement_noise.MeasurementNoise, where calibrated
+    if ckpt.get("measurement_noise") is not None:
+        from reloc.inference.measurement_noise import MeasurementNoise
+
+        try:
+            model.measurement_noise = MeasurementNoise.from_dict(ckpt["measurement_noise"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path} [measurement_noise]: unreadable calibration ({exc})") from None
     return model
 
 
@@ -184,11 +194,15 @@ def load_checkpoint(path: str | Path, device: torch.device | str = "cpu") -> Pos
     return model_from(read_checkpoint(path), path).to(device).eval()
 
 
-def write_with_confidence(src: str | Path, tmp: str | Path, familiarity, *, label: str) -> None:
-    """Checkpoint ``src`` with its ``confidence`` calibration set to ``familiarity``, written to ``tmp`` (a run's
-    temporary output; everything else in the file is kept as it was)."""
+def write_with_confidence(src: str | Path, tmp: str | Path, familiarity, *, label: str,
+                          measurement_noise=None) -> None:
+    """Checkpoint ``src`` with its ``confidence`` calibration set to ``familiarity`` (and its
+    ``measurement_noise`` to ``measurement_noise`` where given), written to ``tmp`` (a run's temporary output;
+    everything else in the file is kept as it was)."""
     ckpt = read_checkpoint(src)
     ckpt["confidence"] = familiarity.to_dict()
+    if measurement_noise is not None:
+        ckpt["measurement_noise"] = measurement_noise.to_dict()
     try:
         torch.save(ckpt, tmp)
     except RuntimeError as exc:
@@ -200,12 +214,13 @@ def export_inference(src: str | Path, dst: str | Path, *, outputs=None) -> Path:
     optimiser state, generator states or history), in the same format (it loads like any checkpoint, and cannot
     be resumed). Retired training options are dropped on the way, as at every load.
 
-    ``outputs``: a ``sequences.atomic.OutputSet`` holding ``--out`` and ``--out (config)`` (the CLI's): the two
+    ``outputs``: a ``reloc_io.OutputSet`` holding ``--out`` and ``--out (config)`` (the CLI's): the two
     files appear together, or neither."""
     ckpt = read_checkpoint(src)
     model = model_from(ckpt, src)
     kwargs = dict(iteration=int(ckpt.get("iteration", 0)), data=model.data_specs,
-                  inference_precision=model.inference_precision, confidence=ckpt.get("confidence"))
+                  inference_precision=model.inference_precision, confidence=ckpt.get("confidence"),
+                  measurement_noise=ckpt.get("measurement_noise"))
     if outputs is None:
         return save_checkpoint(dst, model, model.train_config, model.sample_config, **kwargs)
     with outputs:

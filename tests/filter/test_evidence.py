@@ -105,3 +105,24 @@ def test_confidence_zero_leaves_the_belief_as_the_odometry_moved_it():
     assert ra.w_fast is None and rb.w_fast is None  # an untrusted frame does not start the running averages
     with pytest.raises(Exception, match="confidence"):
         a.step(None, R, t, confidence=1.5)
+
+
+@pytest.mark.parametrize("besides", [False, True])
+def test_evidence_besides_augmented_mcl_leaves_a_copy_the_views_keep_disagreeing_with(besides):
+    # The belief sits on place A (a look-alike copy), every view names place B, moving with the odometry. Augmented
+    # MCL cannot see it: its averages start at the low likelihood and stay there. The evidence rule, run besides it,
+    # moves the filter to B; without it the filter stays on A.
+    rng = np.random.default_rng(6)
+    cfg = FilterConfig(n_particles=500, injection_evidence_frames=3 if besides else 0, lost_likelihood=1.0,
+                       augmented_needs_evidence=False, evidence_injection=0.5, belief_gate_m=0.5)
+    here = [pose(0.03 * k, 0.0, 0.0) for k in range(30)]
+    odo = [None] + [np.linalg.inv(here[k - 1]) @ here[k] for k in range(1, 30)]
+    B = pose(2.4, 0.0, 0.0)
+    pf = ParticleFilter(cfg, rng=np.random.default_rng(1))
+    pf.initialize(*samples_at(here[0], rng))  # seeded on A
+    res = [pf.step(odo[k], *samples_at(B @ here[k], rng), *samples_at(B @ here[k], rng)) for k in range(1, 30)]
+    final = res[-1].estimate.T_world_cam[:3, 3]
+    on_b = np.linalg.norm(final - (B @ here[-1])[:3, 3]) < 0.2
+    assert on_b == besides
+    if besides:
+        assert sum(r.n_injected for r in res[:2]) == 0  # not before the place was named on 3 frames
