@@ -94,8 +94,8 @@ def _union_find(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Root (the smallest member) of every node's connected component, for undirected edges (a, b).
 
     Written here rather than calling scipy.sparse.csgraph.connected_components because building the sparse
-    matrix and symmetrising it cost ~0.2 ms per call, a tenth of the whole update budget; hooking roots and
-    pointer jumping on the edge arrays takes ~0.03 ms for the few hundred cells of a typical belief.
+    matrix and symmetrising it cost a sizeable share of the whole update budget per call; hooking roots and
+    pointer jumping on the edge arrays is several times cheaper for the few hundred cells of a typical belief.
     """
     parent = np.arange(n)
     while True:

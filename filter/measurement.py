@@ -36,18 +36,18 @@ Mode balancing (``mode_weight_power`` < 1, the filter's default 0.25): the sampl
 modes and each mode gets its own KDE and p_bar, weighted by (its share / the largest share) ** alpha; a
 particle takes the best of its modes. The network's split of the samples between look-alike modes then moves
 the belief much less (see ``_mode_balanced``). It costs one clustering pass of the samples and a per-mode sum
-instead of a plain one (about 0.2 ms of an update).
+instead of a plain one (a small part of an update).
 
-Speed: with all M = 1000 samples the dense N x M pass (matmul, exp, sum) costs ~2.5 ms on this CPU, more
-than the whole 2 ms budget, so at most ``max_samples`` samples (a uniformly random subset, drawn with the
-filter's generator) enter the KDE: an unbiased estimate of the same density, just noisier (256 samples:
-~0.6-0.9 ms dense). p_bar is estimated at the first ``n_reference`` of those samples (themselves a random
+Speed: with all M = 1000 samples the dense N x M pass (matmul, exp, sum) costs more than the whole 2 ms budget
+on the project's 2-core CPU, so at most ``max_samples`` samples (a uniformly random subset, drawn with the
+filter's generator) enter the KDE: an unbiased estimate of the same density, just noisier (256 samples, dense:
+a fraction of the budget). p_bar is estimated at the first ``n_reference`` of those samples (themselves a random
 subset). In the mode-balanced form each mode's samples meet only the particles within reach of them
 (``_PRUNE_LOG_K``): with the look-alike modes of an ambiguous view most pairs are between a particle and
-a copy 1.2 m away, whose kernel is below exp(-30), and skipping them cuts the pass to ~0.3 ms.
+a copy 1.2 m away, whose kernel is below exp(-30), and skipping them cuts the pass to a fraction of its dense cost.
 The rows go through in cache-sized chunks; with ``n_threads`` > 1 and enough pairs they are split across
-threads (numpy releases the GIL in matmul and exp), though on this 2-core VM a second thread costs more
-than it saves (an update measured 1.3 ms with one KDE thread, 2.0 ms with two, for one mode). The features
+threads (numpy releases the GIL in matmul and exp), though on a 2-core machine a second thread costs more
+than it saves (an update of a one-mode view is slower with two KDE threads than with one). The features
 are written by one compiled pass each (``kernels.kde_features``; ``_features`` below is the numpy
 reference the tests compare it with); the N x M pass stays in numpy, whose vectorised float32 exp is
 faster than a compiled loop: a numba version with a hand-vectorised exp ran no faster.
@@ -96,7 +96,7 @@ def _features(R_N33: np.ndarray, t_N3: np.ndarray, centre_3: np.ndarray, h: floa
 
 _PRUNE_LOG_K = 16.0  # pass 2 of the mode-balanced KDE skips particle-column pairs beyond this (_mode_balanced)
 # Below this many kernel pairs kernel_sums stays on the calling thread: handing a chunk to another thread
-# costs ~0.1 ms on this 2-core VM (500 x 64 pairs: 0.07 ms on one thread, 0.17 ms on two).
+# costs more than a small pass itself on a 2-core machine (500 x 64 pairs take longer on two threads than on one).
 _PARALLEL_MIN_PAIRS = 1 << 18
 _CHUNK_ROWS = 256  # rows of the kernel matrix per pass: 256 x 256 float32 stays in L2 cache
 
@@ -114,12 +114,13 @@ def _row_sums(Q: np.ndarray, G_T: np.ndarray, A: np.ndarray | None = None) -> np
     for s in range(0, n, _CHUNK_ROWS):
         b = buf[:min(_CHUNK_ROWS, n - s)]
         np.matmul(Q[s:s + _CHUNK_ROWS], G_T, out=b)
-        # exp of a log-kernel below ~-87 lands in float32 subnormals, which the CPU handles ~50x slower (a full
-        # N x M exp measured 3 ms instead of 0.4 when most pairs lie between different modes). Clamping at
+        # exp of a log-kernel below ~-87 lands in float32 subnormals, which the CPU handles far more slowly (a
+        # full N x M exp took several times as long when most pairs lie between different modes). Clamping at
         # -80 adds at most M * 2e-35 to a sum, far below the outlier floor.
         np.maximum(b, -80.0, out=b)
         np.exp(b, out=b)
-        # A float32 mat-vec is ~5x faster than a float64 reduction; terms are in [0, 1], so no precision issue.
+        # A float32 mat-vec is several times faster than a float64 reduction; terms are in [0, 1], so no
+        # precision issue.
         np.matmul(b, ones, out=out[s:s + _CHUNK_ROWS])
     return out.astype(np.float64)
 
@@ -131,7 +132,7 @@ def kernel_sums(Q: np.ndarray, G: np.ndarray, n_threads: int = 1, A: np.ndarray 
     if n_threads <= 1 or len(Q) * len(G) < _PARALLEL_MIN_PAIRS:
         return _row_sums(Q, G_T, A)
     # The calling thread takes the first chunk itself: handing every chunk to the pool and waiting costs a
-    # thread wake-up more (kernel_sums measured 0.81 ms that way against 0.71 ms, N = 2000, M = 256).
+    # thread wake-up more (kernel_sums was measurably slower that way at N = 2000, M = 256).
     first, *rest = np.array_split(Q, n_threads)
     futures = [_pool(n_threads - 1).submit(_row_sums, c, G_T, A) for c in rest]
     return np.concatenate([_row_sums(first, G_T, A)] + [f.result() for f in futures])
@@ -182,8 +183,8 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
 
 
 def logsumexp(x: np.ndarray) -> float:
-    """log sum exp of a 1-D array, max-shifted. By hand: scipy.special.logsumexp spends ~0.1 ms on array-API
-    dispatch for 2000 numbers (the filter calls this twice a step)."""
+    """log sum exp of a 1-D array, max-shifted. By hand: scipy.special.logsumexp spends more on array-API
+    dispatch than on the arithmetic for 2000 numbers (the filter calls this twice a step)."""
     m = float(x.max())
     return m + math.log(float(np.exp(x - m).sum()))
 

@@ -10,9 +10,9 @@ Two backends give the SAME indexes for the same generator state (tests/filter/te
   from our generator (harmless for them, but it would break our repeatability) - nothing in this project
   does that.
 - ``"numpy"`` (the default) is the same algorithms written with ``np.searchsorted``. Written by hand because
-  filterpy's systematic and stratified resamplers loop in Python: about 1.3 ms at N = 2000 on this machine,
-  most of the 2 ms budget for a whole filter update, against about 0.03 ms vectorised. They consume the
-  generator exactly as filterpy does, so the two backends are interchangeable.
+  filterpy's systematic and stratified resamplers loop in Python, which at N = 2000 costs most of the 2 ms
+  budget for a whole filter update; the vectorised version is much faster. They consume the generator exactly
+  as filterpy does, so the two backends are interchangeable.
 
 Residual resampling is ours in both backends: filterpy 2.0's ``residual_resample`` computes the residual as
 ``weights - num_copies`` instead of ``N * weights - num_copies`` (a filterpy bug,

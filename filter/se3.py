@@ -27,7 +27,7 @@ def _as_batch(x: np.ndarray, tail: tuple[int, ...]) -> tuple[np.ndarray, bool]:
 
 
 def cross(a_N3: np.ndarray, b_N3: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (N, 3) arrays; np.cross costs ~0.1 ms of axis bookkeeping at N = 2000."""
+    """Row-wise cross product of (N, 3) arrays; np.cross's axis bookkeeping outweighs the arithmetic at N = 2000."""
     a0, a1, a2 = a_N3[:, 0], a_N3[:, 1], a_N3[:, 2]
     b0, b1, b2 = b_N3[:, 0], b_N3[:, 1], b_N3[:, 2]
     out = np.empty(np.broadcast_shapes(a_N3.shape, b_N3.shape))

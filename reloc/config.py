@@ -166,7 +166,7 @@ class TrainConfig:
     # Views the critic stage trains on: 0 = a fresh batch from the training stream at every step; N > 0 = N views
     # drawn once from a stream of their own, their features computed once, then batches drawn from that pool
     # (train.CriticPool). Why: with the CVAE frozen the features of a view never change, and rendering and the
-    # backbone were 3/4 of a critic step (ceiling, cpu preset: 17 + 37 of 75 ms on one thread).
+    # backbone were most of a critic step (ceiling, cpu preset, one thread).
     critic_pool: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)  # views around the poses (off: none)

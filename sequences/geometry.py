@@ -34,8 +34,8 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray | None = None) -> np.ndarray
 def project_to_so3(M_N33: np.ndarray) -> np.ndarray:
     """Nearest rotation(s) in Frobenius norm (SVD, determinant fixed to +1)."""
     U, _, Vt = np.linalg.svd(M_N33)
-    # det(U V^T) = sign(det M) as the singular values are >= 0 (np.linalg.det: ~6 us for a few matrices,
-    # np.cross ~40 us of axis bookkeeping).
+    # det(U V^T) = sign(det M) as the singular values are >= 0 (for a few matrices np.linalg.det is much cheaper
+    # than a triple product through np.cross, whose axis bookkeeping dominates).
     d = np.sign(np.linalg.det(M_N33))
     d = np.where(d == 0, 1.0, d)
     U[..., :, 2] *= d[..., None]

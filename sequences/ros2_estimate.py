@@ -21,9 +21,8 @@ Per ``write(stamp_ns, ...)`` every message is stamped ``stamp_ns`` (header stamp
 - the path: on every ``path_every``-th estimate (the 1st, the 1+path_every-th, ...) and, at ``close()``, once
   more if the last estimate was not yet in one; it holds the last ``max_path_poses`` estimates. Each message
   repeats the whole path (72 bytes a pose; 0.7 MB once 10000 are held). The chunks' zstd compression takes most
-  of that away, but not its time. Measured (one AMD EPYC core) with ``path_every=1``: 3000 frames with 500 of
-  2000 particles came to 37 MB (2.9 ms a frame); 12000 frames without particles to 220 MB, 4 ms a frame once
-  the path was full. For long runs raise ``path_every`` (30 at 30 Hz: one a second; 3000 frames: 11 MB, 2.5 ms).
+  of that away, but not its time: with ``path_every=1`` the path makes up most of a long run's file and a growing
+  share of each frame's writing time. For long runs raise ``path_every`` (30 at 30 Hz: one a second).
 - a frame without an estimate (``T_map_base`` None) publishes nothing on the pose, tf and path topics.
 
 Frames are written in the order given; they are expected in stamp order (MCAP readers sort by log time through
@@ -39,7 +38,7 @@ ROS); any other clash is an OptionError.
 
 Every schema is a complete ros2msg definition (every dependency in a ``MSG:`` block), so any ROS 2 tool decodes
 the file. The messages are encoded here (little-endian CDR, the layout ROS 2 uses) with numpy: a 10000-pose Path
-takes 0.1 ms, where mcap_ros2's generic encoder takes a quarter of a second. A metadata record named
+is encoded thousands of times faster than by mcap_ros2's generic encoder. A metadata record named
 "cvae-reloc-estimate" lists the topics, frames, conventions and counts.
 
 The file is written under a temporary name beside ``path`` and renamed into place by ``close()`` (or the end of
@@ -440,7 +439,7 @@ class EstimateBagWriter:
         if n > self.max_particles:
             keep = _systematic_indices(w, self.max_particles, self._rng)
             R, t = R[keep], t[keep]
-        # Only the rotations published are checked (all of 2000 particles: 1.5 ms, a third of a frame's writing).
+        # Only the rotations published are checked (all of 2000 particles would be a large share of a frame's writing).
         err = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(initial=0.0)
         if err > _ROTATION_TOL or np.any(np.linalg.det(R) < 0):
             self._rng.bit_generator.state = state

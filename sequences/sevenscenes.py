@@ -6,8 +6,8 @@
 - ``frame-XXXXXX.depth.png`` (optional): 16-bit z-depth in millimetres, 0 and 65535 = no measurement. It becomes
   ``Frame.depth_m`` (metres, 0 = none); a frame without the file has ``depth_m = None``. 7-Scenes does not register
   depth to colour (the Kinect's two cameras sit a few centimetres apart), so depth is a few pixels off the colour
-  image; the same intrinsics serve for both. Decoding it costs about 5 ms per 640x480 frame (the JPEG about 2 ms):
-  ``depth=False`` skips it.
+  image; the same intrinsics serve for both. Decoding it costs more than decoding a JPEG colour image of the same
+  size: ``depth=False`` skips it.
 - ``TrainSplit.txt`` / ``TestSplit.txt``: one ``sequenceN`` line per sequence (``sequence2`` is ``seq-02``).
 - Intrinsics are not shipped; the standard values fx = fy = 585, cx = 320, cy = 240 (640x480) are used,
   scaled to the actual image size if the images were resized.

@@ -1,8 +1,9 @@
 """Where the backbone runs: torch, or ONNX Runtime when it is installed (the optional ``onnx`` extra).
 
 On a CPU the small backbone of the ``cpu`` recipe is dominated by per-call overhead, not arithmetic: on a 2-core
-AMD EPYC (Zen 3) one 128² image took 3.7 ms in torch (channels_last, BatchNorm folded) and 1.26 ms in this
-engine, the paper's ResNet-18 at 224² 51 and 31 ms (``benchmarks/bench_engines.py``, archive: engines-bench).
+AMD EPYC (Zen 3) one 128² image ran several times faster in this engine than in torch (channels_last, BatchNorm
+folded), and the paper's ResNet-18 at 224² clearly faster too (``benchmarks/bench_engines.py``; the record is
+docs/experiments/engines-bench/NOTES.md).
 So ``auto`` picks ONNX Runtime for fp32 inference on a CPU when it is importable, torch otherwise (CUDA, bf16,
 training). The exported graph is the inference copy torch would run (BatchNorm folded), with the CoordConv
 channels as a constant (torch.linspace exports as a float64 Range, which makes the first Conv float64, and ONNX
@@ -102,7 +103,7 @@ class OnnxFeatures:
         options.inter_op_num_threads = 1
         options.log_severity_level = 3  # errors only: its warnings are not the user's business
         # No spin-waiting after a run: the decoder runs in torch's threads right after, and ONNX Runtime's
-        # spinning threads took their cores (1000 samples end to end: 8.2 ms against 6.2 ms in torch alone).
+        # spinning threads took their cores (1000 samples end to end then took longer than in torch alone).
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.runtime = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
 

@@ -3,7 +3,7 @@
 :func:`sample` computes the image features once per image and decodes all ``n`` latents in one batched
 pass. Inference runs under ``torch.inference_mode`` with channels_last tensors, on a copy of the backbone
 whose BatchNorm layers are folded into the convolutions. With ``precision="bf16"`` that copy holds bf16
-weights (about 1.6-2x faster on CPUs with AVX-512 BF16 / AMX; a
+weights (markedly faster on CPUs with AVX-512 BF16 / AMX; a
 copy beats autocast, which re-casts every weight on every call); the small decoder MLP stays fp32 so
 translations keep their precision. ``"auto"`` picks bf16 only where the hardware does bf16 natively *and*
 the checkpoint records that bf16 matched fp32 recall within 0.01 on its validation set (the trainer
@@ -63,7 +63,7 @@ def _inference_features(model: PosePosterior, dtype: torch.dtype) -> torch.nn.Mo
 
     Rebuilt whenever the model's weights or BatchNorm statistics have changed. The check reads each tensor
     through its place in the module tree, found once per model: walking the tree on every call (``parameters()``
-    / ``buffers()``) took 0.15 ms, against 0.025 ms for this key (one call per frame in ``reloc localize``).
+    / ``buffers()``) cost several times as much as this key (one call per frame in ``reloc localize``).
     A whole submodule swapped for another after the first call is not seen (the slots are the old one's).
     """
     copies = _inference_copies.setdefault(model, {})
@@ -194,7 +194,7 @@ def image_features(model: PosePosterior, x: torch.Tensor, *, precision: str = "f
 
     ``engine``: ``torch``, ``onnxruntime`` or ``auto`` (None: the process default, see ``engines``); ONNX Runtime
     runs only the fp32 CPU path."""
-    if model.training:  # eval() walks every module (0.25 ms): only when needed; the heads have no train-mode layers
+    if model.training:  # eval() walks every module: only when needed; the heads have no train-mode layers
         model.eval()
     if resolve_precision(precision, model) == "bf16":
         x = x.contiguous(memory_format=torch.channels_last)

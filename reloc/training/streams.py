@@ -40,7 +40,7 @@ def augment(x: torch.Tensor, cfg: AugmentConfig, generator: torch.Generator) -> 
         y_i = c (s b g_i x_i + (1 - s) sum_j w_j b g_j x_j) + (1 - c) m,   m = mean over c, h, w of b g_c x_c,
 
     applied in one batched matmul over the channels (channels_last input needs no copy): one pass over the
-    pixels instead of ten (the step-by-step version took ~9 ms of a 95 ms training step at batch 32, 128 px).
+    pixels instead of ten (the step-by-step version was a noticeable share of a training step at batch 32, 128 px).
     """
     b, n_ch, h, w = x.shape
 

@@ -184,8 +184,8 @@ def depth_view(image: np.ndarray, depth_m: np.ndarray, K_33: np.ndarray, T_src_n
 def fill_invalid(image: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Invalid pixels filled from the valid ones around them by push-pull interpolation: a pyramid of
     validity-weighted area averages is built down to one pixel, then each level's gaps are filled from the
-    level below, blended where a coarse pixel was partly valid. Smooth, no flat patches, and about 1 ms at
-    171x128 (OpenCV's inpainting took 12-23 ms there and 200 ms at 640x480). Valid pixels are unchanged."""
+    level below, blended where a coarse pixel was partly valid. Smooth, no flat patches, and an order of magnitude
+    faster than OpenCV's inpainting at 171x128 (which is slower still at 640x480). Valid pixels are unchanged."""
     if valid.all():
         return image
     if not valid.any():
