@@ -154,7 +154,8 @@ class FilterConfig:
     lost_likelihood: float = 0.0
     evidence_injection: float = 0.25
     # True: Augmented MCL's own injections also wait for the evidence (the rule replaces the book's); False: they
-    # go on as without the rule (with the ambiguity gate), and the evidence rule injects besides them.
+    # go on as without the rule (with the ambiguity gate), and besides them the evidence alone, whatever the
+    # likelihood, injects evidence_injection of the particles at the place it names (lost_likelihood unused).
     augmented_needs_evidence: bool = True
     # --- resampling
     resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
@@ -474,7 +475,7 @@ class ParticleFilter:
                 if top_mode_share(sR, st, c.mode_cell_m, c.mode_rot_deg) < c.injection_min_top_share:
                     n_inj, held_back = 0, True
             if evidence:  # the evidence rule besides Augmented MCL: the larger injection of the two
-                n_ev, _, eR, et = self._evidence(T, pR, pt, R, t, w, 0.0)
+                n_ev, _, eR, et = self._evidence(T, pR, pt, R, t, w, 0.0, by_evidence=True)
                 if n_ev > n_inj:
                     n_inj, held_back, inject_R, inject_t = n_ev, False, eR, et
         resampled = ess < c.ess_threshold * N or n_inj > 0
@@ -505,8 +506,10 @@ class ParticleFilter:
             return pR[sub], pt[sub]
         return pR, pt
 
-    def _evidence(self, T_prev_cur, pR, pt, R, t, w, inj_fraction):
-        """The evidence rule (filter/evidence.py): (particles to inject, held back, the samples to inject from)."""
+    def _evidence(self, T_prev_cur, pR, pt, R, t, w, inj_fraction, by_evidence=False):
+        """The evidence rule (filter/evidence.py): (particles to inject, held back, the samples to inject from).
+        ``by_evidence``: the evidence alone says lost (the rule run besides Augmented MCL), not only the
+        likelihood."""
         c = self.config
         mode = None
         if pR is not None and len(pR):
@@ -514,7 +517,8 @@ class ParticleFilter:
             mode = top_mode(pR, pt, sample_modes(pR, pt, c.mode_cell_m, c.mode_rot_deg))
         self._place.update(T_prev_cur, mode, min_share=c.injection_min_top_share, gate_m=c.evidence_gate_m,
                            gate_deg=c.evidence_gate_deg)
-        by_likelihood = c.lost_likelihood > 0 and self.w_fast is not None and self.w_fast < c.lost_likelihood
+        by_likelihood = by_evidence or (c.lost_likelihood > 0 and self.w_fast is not None
+                                        and self.w_fast < c.lost_likelihood)
         if mode is None or not (inj_fraction > 0 or by_likelihood):
             return 0, False, pR, pt  # not lost (or nothing to inject from)
         fraction = max(inj_fraction, c.evidence_injection if by_likelihood else 0.0)

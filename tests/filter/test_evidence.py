@@ -113,7 +113,7 @@ def test_evidence_besides_augmented_mcl_leaves_a_copy_the_views_keep_disagreeing
     # MCL cannot see it: its averages start at the low likelihood and stay there. The evidence rule, run besides it,
     # moves the filter to B; without it the filter stays on A.
     rng = np.random.default_rng(6)
-    cfg = FilterConfig(n_particles=500, injection_evidence_frames=3 if besides else 0, lost_likelihood=1.0,
+    cfg = FilterConfig(n_particles=500, injection_evidence_frames=3 if besides else 0,
                        augmented_needs_evidence=False, evidence_injection=0.5, belief_gate_m=0.5)
     here = [pose(0.03 * k, 0.0, 0.0) for k in range(30)]
     odo = [None] + [np.linalg.inv(here[k - 1]) @ here[k] for k in range(1, 30)]
