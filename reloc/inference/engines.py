@@ -1,4 +1,4 @@
-"""Where the backbone runs: torch, or ONNX Runtime when it is installed (the optional ``onnx`` extra).
+"""Where the backbone runs: torch, or ONNX Runtime (a plain dependency; torch where it is not importable).
 
 On a CPU the small backbone of the ``cpu`` recipe is dominated by per-call overhead, not arithmetic: on a 2-core
 AMD EPYC (Zen 3) one 128² image ran several times faster in this engine than in torch (channels_last, BatchNorm
@@ -29,7 +29,7 @@ def set_default_engine(name: str) -> None:
     if name not in ENGINES:
         raise InputError(f"--engine {name}: expected one of {', '.join(ENGINES)}")
     if name == "onnxruntime" and not onnxruntime_available():
-        raise InputError("--engine onnxruntime: ONNX Runtime is not installed (pip install 'cvae-reloc[onnx]')")
+        raise InputError("--engine onnxruntime: ONNX Runtime is not installed (pip install onnxruntime)")
     _default[0] = name
 
 
