@@ -9,6 +9,18 @@ class CheckpointError(RelocError):
     """A checkpoint is missing, corrupt, or from an incompatible version or config."""
 
 
+class GeneratorStateError(CheckpointError):
+    """A checkpoint's generator states do not fit the generators the resumed run makes; ``name``: the generator."""
+
+    def __init__(self, message: str, name: str):
+        super().__init__(message)
+        self.name = name
+
+
+class MissingGeneratorError(GeneratorStateError):
+    """A checkpoint holds no state for a generator the resumed run draws from."""
+
+
 class InputError(RelocError):
     """An image, dataset or argument is unusable (wrong size, channels, empty, ...)."""
 

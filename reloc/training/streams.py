@@ -1,9 +1,12 @@
 """Training batches: photometric augmentation and the streams of scenes and sequences.
 
 View synthesis (``TrainConfig.synthesis``, reloc.training.synthesis) is for recorded sequences: each drawn frame
-is, with probability ``fraction``, replaced by a view warped to a pose near its own (from its own generator, whose
-state is part of the stream's). A synthetic scene renders any pose exactly and training draws fresh poses every
-batch, so there it is refused rather than silently ignored.
+is, with probability ``fraction``, replaced by a view warped to a pose near its own (from its own generator). A
+synthetic scene renders any pose exactly and training draws fresh poses every batch, so there it is refused rather
+than silently ignored.
+
+A stream makes no generator of its own: ``make_stream`` makes them in the run's registry (reloc.training.rng), which
+saves and restores them with the run's other generators.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from reloc.data import (
 )
 from reloc.errors import InputError
 from reloc.models.base import PoseNormalization
+from reloc.training.rng import RngRegistry
 from reloc.training.synthesis import resize_frame, synthesize
 from sequences.base import Sequence
 
@@ -98,14 +102,14 @@ def _poses_to_tensors(T_B44: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class SceneStream:
-    """Endless batches of a synthetic scene at fresh random poses (one numpy generator per rank)."""
+    """Endless batches of a synthetic scene at fresh random poses, drawn from ``rng`` (one per rank)."""
 
-    def __init__(self, scene, cfg: ModelConfig, batch_size: int, *, seed: int, rank: int = 0,
+    def __init__(self, scene, cfg: ModelConfig, batch_size: int, *, rng: np.random.Generator,
                  crop_generator: torch.Generator | None = None, ambiguous_fraction: float = 0.0):
         if ambiguous_fraction > 0 and not hasattr(scene, "landmark_fraction"):
             raise InputError(f"ambiguous_fraction: the {scene.name} scene has no landmarks; use 0")
         self.scene, self.cfg, self.batch_size = scene, cfg, batch_size
-        self.rng = np.random.default_rng([seed, rank])
+        self.rng = rng
         self.crop_generator = crop_generator
         self.ambiguous_fraction = ambiguous_fraction
 
@@ -128,12 +132,6 @@ class SceneStream:
         images = [self.scene.render(T) for T in poses]
         return Batch(images_to_batch(images, self.cfg, crop_generator=self.crop_generator,
                                      where=f"{self.scene.name} render"), *_poses_to_tensors(poses))
-
-    def state_dict(self) -> dict:
-        return {"rng": self.rng.bit_generator.state}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.rng.bit_generator.state = state["rng"]
 
 
 @dataclass
@@ -187,15 +185,19 @@ class FrameDataset(torch.utils.data.Dataset):
 class SequenceStream:
     """Batches drawn epoch by epoch through a DistributedSampler (each rank sees its own share).
 
+    The order is the sampler's permutation of epoch ``epoch`` (a function of ``seed`` and the epoch), so the
+    stream's state (``state_dict``) is its place in that order; a run registers the stream as a random source.
     ``synthesis`` (mode not "off"): each drawn frame is replaced, with probability ``synthesis.fraction``, by a view
     synthesised at a nearby pose (reloc.training.synthesis.synthesize; a rejected view keeps the frame), drawn from
-    a generator seeded by ``synthesis_seed``.
+    ``synthesis_rng``.
     """
 
     def __init__(self, sequences: list[Sequence], cfg: ModelConfig, batch_size: int, *, seed: int,
                  rank: int = 0, world_size: int = 1, crop_generator: torch.Generator | None = None,
-                 synthesis: SynthesisConfig | None = None, synthesis_seed: int = 0):
+                 synthesis: SynthesisConfig | None = None, synthesis_rng: np.random.Generator | None = None):
         self.synthesis = synthesis if synthesis is not None and synthesis.mode != "off" else None
+        if self.synthesis is not None and synthesis_rng is None:
+            raise ValueError("view synthesis draws from synthesis_rng; none given")
         needs_depth = self.synthesis is not None and self.synthesis.mode == "depth"
         self.dataset = FrameDataset(sequences, cfg.resize_size, keep_depth=needs_depth)
         if len(self.dataset) < batch_size * world_size:
@@ -207,7 +209,7 @@ class SequenceStream:
         self.sampler = torch.utils.data.DistributedSampler(self.dataset, num_replicas=world_size, rank=rank,
                                                            shuffle=True, seed=seed, drop_last=True)
         self.crop_generator = crop_generator
-        self.synthesis_rng = np.random.default_rng(synthesis_seed) if self.synthesis is not None else None
+        self.synthesis_rng = synthesis_rng if self.synthesis is not None else None
         self.epoch, self.position = 0, 0
         self._order: list[int] = []
         self._start_epoch()
@@ -248,23 +250,23 @@ class SequenceStream:
         return Batch(images, *_poses_to_tensors(np.stack([T for _, T in items])))
 
     def state_dict(self) -> dict:
-        state = {"epoch": self.epoch, "position": self.position}
-        if self.synthesis_rng is not None:
-            state["synthesis_rng"] = self.synthesis_rng.bit_generator.state
-        return state
+        return {"epoch": self.epoch, "position": self.position}
 
     def load_state_dict(self, state: dict) -> None:
         self.epoch, self.position = int(state["epoch"]), int(state["position"])
-        if self.synthesis_rng is not None:
-            self.synthesis_rng.bit_generator.state = state["synthesis_rng"]
         self._start_epoch()
 
 
-def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: int, rank: int = 0,
-                world_size: int = 1, crop_generator: torch.Generator | None = None,
-                ambiguous_fraction: float = 0.0, synthesis: SynthesisConfig | None = None, synthesis_seed: int = 0):
-    """Training specs -> (stream, normalisation). One synthetic scene, or one or more sequences (``synthesis``
-    and its seed: see SequenceStream)."""
+def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, rngs: RngRegistry, *, source: str = "data",
+                shared_seed: bool = True, world_size: int = 1, crop_generator: torch.Generator | None = None,
+                ambiguous_fraction: float = 0.0, synthesis: SynthesisConfig | None = None):
+    """Training specs -> (stream, normalisation). One synthetic scene, or one or more sequences (``synthesis``: see
+    SequenceStream).
+
+    Its randomness is made in ``rngs`` as ``source``, seeded by ``rngs.derive(source, shared=shared_seed)``: a
+    scene's pose generator (that seed with the rank mixed in), or a sequence stream itself (its place in the
+    sampler's order; a shared seed gives every rank the same permutation to take its share of), plus, with view
+    synthesis, the generator "synthesis"."""
     if not specs:
         raise InputError("no training data given (--data)")
     if any(is_synthetic(s) for s in specs):
@@ -274,7 +276,8 @@ def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: in
             raise InputError(f"train config [synthesis.mode]: {specs[0]} renders every pose exactly and training "
                              f"draws fresh poses every batch; view synthesis is for recorded sequences: use off")
         scene = open_scene(specs[0])
-        stream = SceneStream(scene, cfg, batch_size, seed=seed, rank=rank, crop_generator=crop_generator,
+        rng = rngs.numpy(source, entropy=[rngs.derive(source, shared=shared_seed), rngs.rank])
+        stream = SceneStream(scene, cfg, batch_size, rng=rng, crop_generator=crop_generator,
                              ambiguous_fraction=ambiguous_fraction)
         return stream, PoseNormalization.from_bounds(scene.bounds_lo_3, scene.bounds_hi_3)
     if ambiguous_fraction > 0:
@@ -284,6 +287,9 @@ def make_stream(specs: list[str], cfg: ModelConfig, batch_size: int, *, seed: in
     for spec, seq in zip(specs, sequences, strict=True):
         if len(seq) == 0:
             raise InputError(f"{spec}: the dataset has no frames")
-    stream = SequenceStream(sequences, cfg, batch_size, seed=seed, rank=rank, world_size=world_size,
-                            crop_generator=crop_generator, synthesis=synthesis, synthesis_seed=synthesis_seed)
+    synthesis_rng = rngs.numpy("synthesis") if synthesis is not None and synthesis.mode != "off" else None
+    stream = SequenceStream(sequences, cfg, batch_size, seed=rngs.derive(source, shared=shared_seed), rank=rngs.rank,
+                            world_size=world_size, crop_generator=crop_generator, synthesis=synthesis,
+                            synthesis_rng=synthesis_rng)
+    rngs.source(source, stream)
     return stream, PoseNormalization.from_positions(stream.dataset.poses_N44[:, :3, 3])

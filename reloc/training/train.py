@@ -4,11 +4,17 @@ Loss (CVAE, Zangeneh et al. Eq. 1): beta * KL(q(z|y) || N(0, I)) + mean over M r
 of lambda_r ||R_hat - R||_F + lambda_t ||t_hat - t||_2 (translations in the normalised scene frame); beta
 follows ``TrainConfig.beta_at``. AdamW. Augmentation on training batches only.
 
-Randomness: one base seed; every source has its own generator derived from (seed, rank, source): poses or
-frame order, crops, photometric jitter, latents, synthesised views; model initialisation is seeded inside
-``fork_rng`` so the global RNG is never touched. All generator states go into the checkpoint, so ``resume=True``
-continues exactly the trajectory an uninterrupted run would have taken. A resumed run must name the same data and
-method as the checkpoint, and the checkpoint must hold its optimiser and generator states.
+Steps: ``Trainer.run()`` reads as the run: ``resume`` (optimiser, iteration, history, every generator), then
+``cvae_step`` for ``iters`` iterations (with ``validate`` on schedule), then ``critic_step`` for ``critic_iters``,
+``checkpoint`` on schedule, and ``finish`` (precision choice, final checkpoint).
+
+Randomness: one base seed; every source has its own generator derived from (seed, rank, source), all made in one
+registry (reloc.training.rng): poses or frame order, crops, photometric jitter, latents, the critic's draws,
+synthesised views; model initialisation is seeded there too, without touching the global RNG. The checkpoint's
+``rng`` holds the registry's states (per rank) and a resumed run restores every generator by name, refusing a
+checkpoint that lacks one it makes; so ``resume=True`` continues exactly the trajectory an uninterrupted run would
+have taken. Checkpoints written before the registry are mapped. A resumed run must name the same data and method
+as the checkpoint, and the checkpoint must hold its optimiser and generator states.
 
 Divergence: the loss is checked before every optimiser step (both stages) and the weights before every
 checkpoint; the first non-finite value stops training with TrainingDivergedError, leaving the last good
@@ -53,12 +59,12 @@ from reloc.models.checkpoint import (
 )
 from reloc.models.resnet import load_torchvision_weights
 from reloc.outputs import provenance
-from reloc.training.streams import augment, make_stream
+from reloc.training.rng import RngRegistry
+from reloc.training.rng import derived_seed as derived_seed  # where benchmarks and tests import it from
+from reloc.training.streams import SequenceStream, augment, make_stream
 from reloc_io import check_output
 
 BF16_RECALL_TOLERANCE = 0.01
-SOURCES = {"data": 0, "crop": 1, "augment": 2, "latent": 3, "init": 4, "critic": 5, "critic_pool": 6,
-           "synthesis": 7}
 
 
 @dataclass
@@ -82,10 +88,6 @@ def distributed_context(device: torch.device) -> DistContext:
         return DistContext()
     dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
     return DistContext(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", 0)), True)
-
-
-def derived_seed(seed: int, rank: int, source: str) -> int:
-    return int(np.random.SeedSequence([seed, rank, SOURCES[source]]).generate_state(1)[0])
 
 
 @dataclass
@@ -129,8 +131,9 @@ def train(data: list[str], out: str | Path, model_cfg: ModelConfig | None = None
         device = torch.device("cuda", ctx.local_rank)
         torch.cuda.set_device(device)
     try:
-        return _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, device, resume, overwrite,
-                      backbone_weights, progress, ctx)
+        return Trainer(data, out, model_cfg, train_cfg, sample_cfg, method=method, iters=iters, val=val,
+                       device=device, resume=resume, overwrite=overwrite, backbone_weights=backbone_weights,
+                       progress=progress, ctx=ctx).run()
     except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: what is on disk is the last complete checkpoint
         exc.kept = _kept_on_disk(out)
         raise
@@ -149,20 +152,243 @@ def _kept_on_disk(out: Path) -> str:
     return f"kept {out} from iteration {iteration} (--resume continues it)"
 
 
-def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, device, resume, overwrite, backbone_weights,
-           progress, ctx: DistContext) -> TrainResult:
-    ckpt = None
-    check_outputs([out, yaml_path(out)], data, {"--val": val, "--backbone-weights": backbone_weights})
-    if not resume and out.exists() and not overwrite:
-        raise InputError(f"{out}: already exists; pass --resume to continue it or choose another --out")
-    if resume:
-        ckpt = read_checkpoint(out)
-        check_resumable(ckpt, out, data, method)
-        model_cfg, train_cfg, _ = configs_from(ckpt, out)
-        sample_cfg = sample_config_from(ckpt, out)
-        method = ckpt["method"]
-    method = method or "cvae"
-    existed = out.exists()
+class Trainer:
+    """One training run, as its steps: ``run()`` resumes the stored run if asked, then takes every step of both
+    stages (``cvae_step``, then ``critic_step``), validating and checkpointing on schedule, and ends with the
+    precision choice and the final checkpoint.
+
+    Construction does all the checking and building: the output path, the configurations (from the checkpoint
+    when resuming), the generators (all made in ``self.rngs``, before any is saved or restored), the stream, the
+    model (the stored one when resuming: its architecture decides which generators the run makes), the optimiser.
+    A subclass may make more generators in ``self.rngs`` in its ``__init__`` and draw from them in a step.
+    """
+
+    def __init__(self, data: list[str], out: Path, model_cfg: ModelConfig | None = None,
+                 train_cfg: TrainConfig | None = None, sample_cfg: SampleConfig | None = None, *,
+                 method: str | None = None, iters: int | None = None, val: str | None = None,
+                 device: torch.device, resume: bool = False, overwrite: bool = False,
+                 backbone_weights: str | Path | None = None, progress: bool = False, ctx: DistContext | None = None):
+        check_outputs([out, yaml_path(out)], data, {"--val": val, "--backbone-weights": backbone_weights})
+        if not resume and out.exists() and not overwrite:
+            raise InputError(f"{out}: already exists; pass --resume to continue it or choose another --out")
+        self.stored = None  # the checkpoint this run continues
+        if resume:
+            self.stored = read_checkpoint(out)
+            check_resumable(self.stored, out, data, method)
+            model_cfg, train_cfg, _ = configs_from(self.stored, out)
+            sample_cfg = sample_config_from(self.stored, out)
+            method = self.stored["method"]
+        self.data, self.out, self.val, self.device, self.progress = data, out, val, device, progress
+        self.ctx = ctx or DistContext()
+        self.existed = out.exists()
+        self.model_cfg, self.cfg, self.sample_cfg = _checked_configs(model_cfg, train_cfg, sample_cfg, iters)
+        self.total = self.cfg.iters + self.cfg.critic_iters
+
+        self.rngs = RngRegistry(self.cfg.seed, self.ctx.rank)
+        crop_gen = self.rngs.torch("crop") if self.cfg.augment.random_crop else None
+        self.augment_gen = self.rngs.torch("augment", device=device)
+        self.latent_gen = self.rngs.torch("latent", device=device)
+        # One data seed for all ranks: the DistributedSampler shares its permutation, scenes mix in the rank.
+        self.stream, self.normalization = make_stream(
+            data, self.model_cfg, self.cfg.batch_size, self.rngs, world_size=self.ctx.world_size,
+            crop_generator=crop_gen, ambiguous_fraction=self.cfg.ambiguous_fraction, synthesis=self.cfg.synthesis)
+        self.model = self._model(method or "cvae", backbone_weights)
+        # Only a model with an importance critic takes (and draws from) the critic's generator.
+        self.has_critic = getattr(self.model, "critic", None) is not None
+        if self.cfg.critic_iters and not self.has_critic:
+            raise InputError("train config [critic_iters]: a critic stage needs model.critic_depth > 0")
+        self.critic_gen = self.rngs.torch("critic", device=device) if self.has_critic else None
+        # fused: one kernel over all parameters (half the time of the per-tensor loop for 15 M parameters on CPU)
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=self.cfg.lr,
+                                           weight_decay=self.cfg.weight_decay, fused=device.type in ("cpu", "cuda"))
+        self.start, self.history = 0, {"loss": [], "val": []}
+        self.saved_at: int | None = None  # the iteration of the last good checkpoint in ``out``
+        self.net: torch.nn.Module = self.model  # what the CVAE steps call: the DDP wrapper under torchrun
+        self.pool: CriticPool | None = None
+        self.val_frames = None
+        self.bar: tqdm | None = None
+        self.postfix: dict[str, str] = {}
+        self.clock0 = 0.0
+
+    def _model(self, method: str, backbone_weights: str | Path | None) -> PosePosterior:
+        """The stored model when resuming, else a new one (seeded initialisation, then the backbone weights)."""
+        if self.stored is not None:
+            model = model_from(self.stored, self.out)
+        else:
+            with self.rngs.seeded_global("init", shared=True):
+                model = build_model(method, self.model_cfg, self.normalization)
+            if backbone_weights is not None:
+                load_torchvision_weights(model.features.resnet, backbone_weights)
+        model = model.to(self.device, memory_format=torch.channels_last).train()  # channels_last: faster oneDNN
+        amp = self.cfg.backbone_precision == "bf16" or (self.cfg.backbone_precision == "auto"
+                                                         and bf16_is_fast(self.device))
+        model.features.autocast_dtype = torch.bfloat16 if amp else None
+        return model
+
+    # --- the run --------------------------------------------------------------------------------------------
+
+    def run(self) -> TrainResult:
+        if self.stored is not None:
+            self.resume(self.stored)
+        self.begin()
+        for it in range(self.start, self.total):
+            if it < self.cfg.iters:
+                self.cvae_step(it)
+                if self.val_frames and (it + 1) % self.cfg.val_every == 0:
+                    self.validate(it + 1)
+            else:
+                self.critic_step(it)
+            self.bar.update(1)
+            if (it + 1) % self.cfg.ckpt_every == 0 and it + 1 < self.total:
+                self.checkpoint(it + 1)
+        self.bar.close()
+        return self.finish()
+
+    def resume(self, ckpt: dict) -> None:
+        """Continue the stored run: the optimiser's state, the iteration, the history and every generator (the
+        weights came with the model, built from the same checkpoint)."""
+        self.optimizer.load_state_dict(ckpt["optimizer_state"])
+        self.start, self.history = int(ckpt["iteration"]), ckpt["history"]
+        self.saved_at = self.start
+        rank = f"rank{self.ctx.rank}"
+        self.rngs.load_state_dict(stored_generators(ckpt["rng"], self.out, rank, self.rngs.names),
+                                  where=f"{self.out} [rng.{rank}]")
+
+    def begin(self) -> None:
+        """This process's row of the history, the DDP wrapper, the validation frames, the progress bar."""
+        # Every process that trains this checkpoint adds a row: iterations, wall time, CPU, commit, command.
+        self.history.setdefault("runs", []).append({"from_iteration": self.start, **provenance()})
+        self.clock0 = time.perf_counter()
+        if self.ctx.world_size > 1:
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
+        if self.ctx.is_main and self.cfg.val_every:
+            self.val_frames = _validation_frames(self.data, self.val, self.cfg)
+        self.bar = tqdm(total=self.total, initial=self.start, desc="train", unit="it",
+                        disable=not (self.progress and self.ctx.is_main), dynamic_ncols=True)
+
+    def cvae_step(self, it: int) -> None:
+        """Iteration ``it`` of the CVAE stage: the scheduled learning rate, an augmented batch, the loss (with the
+        critic's term where the model has one), the divergence check, the optimiser step."""
+        lr = self.cfg.lr_at(it)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        batch = self.stream.next_batch()
+        x = augment(to_float(batch.images, self.device), self.cfg.augment, self.augment_gen)
+        x = x.contiguous(memory_format=torch.channels_last)
+        extra = {"critic_generator": self.critic_gen} if self.has_critic else {}
+        loss, terms = self.net(x, batch.R_B33.to(self.device), batch.t_B3.to(self.device), step=it, cfg=self.cfg,
+                               generator=self.latent_gen, **extra)
+        self._require_finite(it, lr, loss, {"loss": loss, **terms})
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        done = it + 1
+        if done % self.cfg.log_every == 0 or done == self.cfg.iters:
+            row = {"lr": lr, "loss": float(loss.detach()), **{k: float(v) for k, v in terms.items()}}
+            if "trans" in row:
+                row["trans_m"] = row["trans"] * self.normalization.scale
+            self._log(done, row)
+
+    def critic_step(self, it: int) -> None:
+        """Iteration ``it`` of the critic stage (module-level ``critic_step``), on the pool of views where
+        ``critic_pool`` asks for one (made at the stage's first step, again identically when a run resumes in it)."""
+        if self.pool is None and self.cfg.critic_pool:
+            self.pool = CriticPool(self.model, self.data, self.model_cfg, self.cfg, self.device, self.ctx,
+                                   rngs=self.rngs.transient())
+        batch = self.pool.batch(self.cfg.batch_size, self.critic_gen) if self.pool else self.stream.next_batch()
+        row = critic_step(self.model, batch, self.optimizer, self.cfg, it - self.cfg.iters, self.critic_gen,
+                          self.device, self.ctx,
+                          check=lambda lr, loss: self._require_finite(it, lr, loss, {"critic": loss}))
+        done = it + 1
+        if done % self.cfg.log_every == 0 or done == self.total:
+            self._log(done, row)
+
+    def validate(self, done: int) -> None:
+        """Recall on the held-out frames (rank 0), logged in the history and on the progress bar."""
+        result = evaluate(self.model, self.val_frames, n=self.cfg.val_samples, gamma=self.cfg.val_gamma,
+                          seed=self.cfg.seed)
+        self.model.train()
+        self.history["val"].append({"iter": done, **result.to_dict()})
+        loose = threshold_key(*THRESHOLDS[-1])
+        self.postfix["val@" + loose] = f"{result.recall[loose]:.2f}"
+        self.bar.set_postfix(self.postfix, refresh=False)
+
+    def checkpoint(self, iteration: int, precision: str = "fp32") -> None:
+        """Write ``out`` (rank 0; every rank takes part): weights checked finite, BatchNorm statistics shared,
+        every rank's generator states."""
+        bad = first_nonfinite(self.model.state_dict())
+        if bad is not None:  # a step with finite loss but overflowing gradients
+            raise TrainingDivergedError(f"training diverged: weight {bad} is non-finite at iteration {iteration} "
+                                        f"(lr {self.optimizer.param_groups[0]['lr']:g}); {self._kept()}")
+        if self.ctx.world_size > 1:
+            # DDP broadcasts BatchNorm statistics from rank 0 before each forward; after the last step each
+            # rank holds its own batch's update, so share rank 0's now (what the next forward would do).
+            for buffer in self.model.buffers():
+                dist.broadcast(buffer, src=0)
+        states = self._generator_states()  # every rank takes part in the gather
+        if self.ctx.is_main:
+            save_checkpoint(self.out, self.model, self.cfg, self.sample_cfg, iteration=iteration,
+                            optimizer=self.optimizer, rng=states, history=self.history, data=list(self.data),
+                            inference_precision=precision)
+        self.saved_at = iteration
+
+    def finish(self) -> TrainResult:
+        """The inference precision (from the validation frames), the final checkpoint, the model for inference."""
+        precision = "fp32"
+        if self.ctx.is_main and self.val_frames:
+            precision, comparison = choose_precision(self.model, self.val_frames, self.cfg, self.device)
+            self.history["precision"] = comparison
+        self.history["runs"][-1].update(to_iteration=self.total, wall_seconds=time.perf_counter() - self.clock0)
+        self.checkpoint(self.total, precision)
+        model = self.model
+        model.features.autocast_dtype = None
+        model.eval()
+        model.inference_precision = precision
+        model.data_specs = list(self.data)
+        model.sample_config = self.sample_cfg
+        model.train_config = self.cfg  # as load_checkpoint sets it
+        return TrainResult(model, self.out, self.history, precision, self.ctx.is_main)
+
+    # --- helpers of the steps -------------------------------------------------------------------------------
+
+    def _log(self, done: int, row: dict) -> None:
+        self.history["loss"].append({"iter": done, **row})
+        self.postfix.update({k: f"{row[k]:.3g}" for k in ("kl", "rot", "trans_m", "beta", "critic") if k in row})
+        self.bar.set_postfix(self.postfix, refresh=False)
+
+    def _generator_states(self) -> dict:
+        local = self.rngs.state_dict()
+        if self.ctx.world_size == 1:
+            return {"rank0": local}
+        gathered = [None] * self.ctx.world_size
+        dist.all_gather_object(gathered, local)
+        return {f"rank{r}": s for r, s in enumerate(gathered)}
+
+    def _kept(self) -> str:
+        if self.saved_at is not None:
+            return f"kept {self.out} from iteration {self.saved_at} (--resume continues from it)"
+        return (f"no checkpoint written ({self.out} left as it was)" if self.existed
+                else f"no checkpoint written to {self.out}")
+
+    def _require_finite(self, it: int, lr: float, loss: torch.Tensor, terms: dict[str, torch.Tensor]) -> None:
+        """Stop before the optimiser step at the first non-finite loss (every rank agrees, so none waits)."""
+        ok = torch.isfinite(loss.detach())
+        if self.ctx.world_size > 1:
+            flag = (~ok).to(torch.float32).reshape(1)
+            dist.all_reduce(flag)
+            ok = flag.item() == 0
+        if bool(ok):
+            return
+        values = {k: float(v.detach()) if isinstance(v, torch.Tensor) else float(v) for k, v in terms.items()}
+        bad = {k: v for k, v in values.items() if not math.isfinite(v)}
+        what = ", ".join(f"{k} {v}" for k, v in bad.items()) or "on another process"
+        raise TrainingDivergedError(f"training diverged at iteration {it + 1}: non-finite loss ({what}) at "
+                                    f"lr {lr:g}; {self._kept()}")
+
+
+def _checked_configs(model_cfg: ModelConfig | None, train_cfg: TrainConfig | None, sample_cfg: SampleConfig | None,
+                     iters: int | None) -> tuple[ModelConfig, TrainConfig, SampleConfig]:
     model_cfg = model_cfg or ModelConfig()
     train_cfg = train_cfg or TrainConfig()
     sample_cfg = sample_cfg or SampleConfig()
@@ -173,176 +399,46 @@ def _train(data, out, model_cfg, train_cfg, sample_cfg, method, iters, val, devi
     sample_cfg.validate()
     if sample_cfg.importance_factor != 1 and not model_cfg.critic_depth:
         raise InputError("sample config [importance_factor]: importance resampling needs model.critic_depth > 0")
-    seed = train_cfg.seed
+    return model_cfg, train_cfg, sample_cfg
 
-    gens = {name: torch.Generator(device=device if name in ("augment", "latent", "critic") else "cpu")
-            .manual_seed(derived_seed(seed, ctx.rank, name)) for name in ("crop", "augment", "latent", "critic")}
-    crop_gen = gens["crop"] if train_cfg.augment.random_crop else None
-    # One data seed for all ranks: the DistributedSampler shares its permutation, scenes mix in the rank.
-    stream, normalization = make_stream(data, model_cfg, train_cfg.batch_size, seed=derived_seed(seed, 0, "data"),
-                                        rank=ctx.rank, world_size=ctx.world_size, crop_generator=crop_gen,
-                                        ambiguous_fraction=train_cfg.ambiguous_fraction,
-                                        synthesis=train_cfg.synthesis,
-                                        synthesis_seed=derived_seed(seed, ctx.rank, "synthesis"))
 
-    if ckpt is not None:
-        model = model_from(ckpt, out)
-    else:
-        with torch.random.fork_rng(devices=[]):  # seeded initialisation without touching the global RNG
-            torch.manual_seed(derived_seed(seed, 0, "init"))
-            model = build_model(method, model_cfg, normalization)
-        if backbone_weights is not None:
-            load_torchvision_weights(model.features.resnet, backbone_weights)
-    model = model.to(device, memory_format=torch.channels_last).train()  # channels_last: faster oneDNN convs
-    amp = train_cfg.backbone_precision == "bf16" or (train_cfg.backbone_precision == "auto" and bf16_is_fast(device))
-    model.features.autocast_dtype = torch.bfloat16 if amp else None
-    # fused: one kernel over all parameters (half the time of the per-tensor loop for 15 M parameters on CPU)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay,
-                                  fused=device.type in ("cpu", "cuda"))
-    start, history = 0, {"loss": [], "val": []}
-    if ckpt is not None:
-        optimizer.load_state_dict(ckpt["optimizer_state"])
-        start, history = int(ckpt["iteration"]), ckpt["history"]
-        rng = ckpt["rng"].get(f"rank{ctx.rank}")
-        if rng is None:
-            raise InputError(f"{out}: no generator state for rank {ctx.rank}; resume with the same number of "
-                             f"processes as the run that wrote it")
-        try:
-            stream.load_state_dict(rng["stream"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise CheckpointError(f"{out} [rng]: its generator state does not fit the data {data} "
-                                  f"({type(exc).__name__}: {exc})") from None
-        for name, g in gens.items():
-            if name in rng:  # checkpoints written before the critic existed hold no "critic" state
-                g.set_state(rng[name])
-    # Every process that trains this checkpoint adds a row: iterations, wall time, CPU, commit, command.
-    history.setdefault("runs", []).append({"from_iteration": start, **provenance()})
-    clock0 = time.perf_counter()
-    net = model
-    if ctx.world_size > 1:
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
+# The checkpoints' generator states before the registry: per rank {"stream": the stream's state, and the torch
+# generators below}. That trainer saved all four whether or not the run drew from them (crop without random_crop,
+# critic without a critic); one this run does not make was never drawn from, so it is left out.
+LEGACY_TORCH_GENERATORS = ("crop", "augment", "latent", "critic")
 
-    val_frames = _validation_frames(data, val, train_cfg) if ctx.is_main and train_cfg.val_every else None
-    loose = threshold_key(*THRESHOLDS[-1])
 
-    def rng_states() -> dict:
-        local = {"stream": stream.state_dict(), **{name: g.get_state() for name, g in gens.items()}}
-        if ctx.world_size == 1:
-            return {"rank0": local}
-        gathered = [None] * ctx.world_size
-        dist.all_gather_object(gathered, local)
-        return {f"rank{r}": s for r, s in enumerate(gathered)}
-
-    saved = {"iteration": start if ckpt is not None else None}  # the last good checkpoint in ``out``
-
-    def kept() -> str:
-        if saved["iteration"] is not None:
-            return f"kept {out} from iteration {saved['iteration']} (--resume continues from it)"
-        return f"no checkpoint written ({out} left as it was)" if existed else f"no checkpoint written to {out}"
-
-    def checkpoint(iteration: int, precision: str = "fp32") -> None:
-        bad = first_nonfinite(model.state_dict())
-        if bad is not None:  # a step with finite loss but overflowing gradients
-            raise TrainingDivergedError(f"training diverged: weight {bad} is non-finite at iteration {iteration} "
-                                        f"(lr {optimizer.param_groups[0]['lr']:g}); {kept()}")
-        if ctx.world_size > 1:
-            # DDP broadcasts BatchNorm statistics from rank 0 before each forward; after the last step each
-            # rank holds its own batch's update, so share rank 0's now (what the next forward would do).
-            for buffer in model.buffers():
-                dist.broadcast(buffer, src=0)
-        states = rng_states()  # every rank takes part in the gather
-        if ctx.is_main:
-            save_checkpoint(out, model, train_cfg, sample_cfg, iteration=iteration, optimizer=optimizer, rng=states,
-                            history=history, data=list(data), inference_precision=precision)
-        saved["iteration"] = iteration
-
-    def require_finite(it: int, lr: float, loss: torch.Tensor, terms: dict[str, torch.Tensor]) -> None:
-        """Stop before the optimiser step at the first non-finite loss (every rank agrees, so none waits)."""
-        ok = torch.isfinite(loss.detach())
-        if ctx.world_size > 1:
-            flag = (~ok).to(torch.float32).reshape(1)
-            dist.all_reduce(flag)
-            ok = flag.item() == 0
-        if bool(ok):
-            return
-        values = {k: float(v.detach()) if isinstance(v, torch.Tensor) else float(v) for k, v in terms.items()}
-        bad = {k: v for k, v in values.items() if not math.isfinite(v)}
-        what = ", ".join(f"{k} {v}" for k, v in bad.items()) or "on another process"
-        raise TrainingDivergedError(f"training diverged at iteration {it + 1}: non-finite loss ({what}) at "
-                                    f"lr {lr:g}; {kept()}")
-
-    # Only a model with an importance critic takes (and draws from) the critic's generator.
-    has_critic = getattr(model, "critic", None) is not None
-    extra = {"critic_generator": gens["critic"]} if has_critic else {}
-    if train_cfg.critic_iters and not has_critic:
-        raise InputError("train config [critic_iters]: a critic stage needs model.critic_depth > 0")
-    total = train_cfg.iters + train_cfg.critic_iters
-    bar = tqdm(total=total, initial=start, desc="train", unit="it",
-               disable=not (progress and ctx.is_main), dynamic_ncols=True)
-    postfix: dict[str, str] = {}
-    pool = None
-    for it in range(start, total):
-        if it >= train_cfg.iters:  # the critic stage
-            if pool is None and train_cfg.critic_pool:  # made again, identically, when a run resumes here
-                pool = CriticPool(model, data, model_cfg, train_cfg, device, ctx)
-            batch = pool.batch(train_cfg.batch_size, gens["critic"]) if pool else stream.next_batch()
-            row = critic_step(model, batch, optimizer, train_cfg, it - train_cfg.iters, gens["critic"], device, ctx,
-                              check=lambda lr, loss, it=it: require_finite(it, lr, loss, {"critic": loss}))
-            done = it + 1
-            if done % train_cfg.log_every == 0 or done == total:
-                history["loss"].append({"iter": done, **row})
-                postfix["critic"] = f"{row['critic']:.3g}"
-                bar.set_postfix(postfix, refresh=False)
-            bar.update(1)
-            if done % train_cfg.ckpt_every == 0 and done < total:
-                checkpoint(done)
-            continue
-        lr = train_cfg.lr_at(it)
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        batch = stream.next_batch()
-        x = augment(to_float(batch.images, device), train_cfg.augment, gens["augment"])
-        x = x.contiguous(memory_format=torch.channels_last)
-        loss, terms = net(x, batch.R_B33.to(device), batch.t_B3.to(device), step=it, cfg=train_cfg,
-                          generator=gens["latent"], **extra)
-        require_finite(it, lr, loss, {"loss": loss, **terms})
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        done = it + 1
-        if done % train_cfg.log_every == 0 or done == train_cfg.iters:
-            row = {"iter": done, "lr": lr, "loss": float(loss.detach()),
-                   **{k: float(v) for k, v in terms.items()}}
-            if "trans" in row:
-                row["trans_m"] = row["trans"] * normalization.scale
-            history["loss"].append(row)
-            postfix.update({k: f"{row[k]:.3g}" for k in ("kl", "rot", "trans_m", "beta", "critic") if k in row})
-            bar.set_postfix(postfix, refresh=False)
-        if val_frames and done % train_cfg.val_every == 0:
-            result = evaluate(model, val_frames, n=train_cfg.val_samples, gamma=train_cfg.val_gamma, seed=seed)
-            model.train()
-            history["val"].append({"iter": done, **result.to_dict()})
-            postfix["val@" + loose] = f"{result.recall[loose]:.2f}"
-            bar.set_postfix(postfix, refresh=False)
-        bar.update(1)
-        if done % train_cfg.ckpt_every == 0 and done < total:
-            checkpoint(done)
-    bar.close()
-
-    precision = "fp32"
-    if ctx.is_main and val_frames:
-        precision, comparison = choose_precision(model, val_frames, train_cfg, device)
-        history["precision"] = comparison
-    history["runs"][-1].update(to_iteration=total, wall_seconds=time.perf_counter() - clock0)
-    checkpoint(total, precision)
-    model.features.autocast_dtype = None
-    model.eval()
-    model.inference_precision = precision
-    model.data_specs = list(data)
-    model.sample_config = sample_cfg
-    model.train_config = train_cfg  # as load_checkpoint sets it
-    return TrainResult(model, out, history, precision, ctx.is_main)
+def stored_generators(stored, path: Path, rank: str, names: tuple[str, ...]) -> dict:
+    """The generator states of ``rank`` (e.g. "rank0") in a checkpoint's ``rng`` entry, as RngRegistry states:
+    as stored, or mapped from the layout written before the registry (``names``: the generators this run makes)."""
+    if not isinstance(stored, dict):
+        raise CheckpointError(f"{path} [rng]: not a table of generator states per process "
+                              f"({type(stored).__name__}); it cannot be resumed")
+    state = stored.get(rank)
+    if state is None:
+        raise InputError(f"{path}: no generator state for rank {rank.removeprefix('rank')}; resume with the same "
+                         f"number of processes as the run that wrote it")
+    if isinstance(state, dict) and all(isinstance(v, dict) and "kind" in v for v in state.values()):
+        return state
+    try:
+        stream = state["stream"]
+        unknown = sorted(set(state) - {"stream", *LEGACY_TORCH_GENERATORS})
+        if unknown:
+            raise KeyError(unknown[0])
+        if "rng" in stream:  # a scene's pose generator
+            mapped = {"data": {"kind": "numpy", "state": stream["rng"]}}
+        else:  # a sequence stream's place in its order, and its view synthesis generator if it had one
+            mapped = {"data": {"kind": SequenceStream.__name__,
+                               "state": {"epoch": int(stream["epoch"]), "position": int(stream["position"])}}}
+            if "synthesis_rng" in stream:
+                mapped["synthesis"] = {"kind": "numpy", "state": stream["synthesis_rng"]}
+        mapped.update({name: {"kind": "torch", "state": state[name]} for name in LEGACY_TORCH_GENERATORS
+                       if name in state and name in names})
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path} [rng]: generator states in a layout this code cannot map "
+                              f"({type(exc).__name__}: {exc}); continue it with the code that wrote it, or train "
+                              "anew") from None
+    return mapped
 
 
 @dataclass
@@ -356,17 +452,17 @@ class PooledBatch:
 
 class CriticPool:
     """``train_cfg.critic_pool`` training views for the critic stage, rendered or decoded once, with the frozen
-    CVAE's eval-mode features. Its own stream and seed (``SOURCES["critic_pool"]``, per rank), so a run that
-    resumes in the critic stage makes the same pool again. The images are not kept: features of 20 000 views take
-    41 MB at 512 floats each."""
+    CVAE's eval-mode features. Its own stream, source "critic_pool" of a transient registry (``rngs``, or one of
+    ``train_cfg.seed`` and the rank): seeded per rank and never saved, so a run that resumes in the critic stage
+    makes the same pool again. The images are not kept: features of 20 000 views take 41 MB at 512 floats each."""
 
     CHUNK = 256
 
     def __init__(self, model: PosePosterior, data: list[str], model_cfg: ModelConfig, train_cfg: TrainConfig,
-                 device: torch.device, ctx: DistContext):
-        stream, _ = make_stream(data, model_cfg, self.CHUNK, seed=derived_seed(train_cfg.seed, ctx.rank, "critic_pool"),
-                                rank=ctx.rank, world_size=ctx.world_size,
-                                ambiguous_fraction=train_cfg.ambiguous_fraction)
+                 device: torch.device, ctx: DistContext, *, rngs: RngRegistry | None = None):
+        rngs = rngs if rngs is not None else RngRegistry(train_cfg.seed, ctx.rank, saved=False)
+        stream, _ = make_stream(data, model_cfg, self.CHUNK, rngs, source="critic_pool", shared_seed=False,
+                                world_size=ctx.world_size, ambiguous_fraction=train_cfg.ambiguous_fraction)
         feats, R, t = [], [], []
         model.eval()
         with torch.no_grad():

@@ -44,4 +44,4 @@ def test_two_processes_end_identical(tmp_path):
     ckpt = torch.load(tmp_path / "ddp.pt", weights_only=True)  # written once, by rank 0
     assert ckpt["iteration"] == 6 and set(ckpt["rng"]) == {"rank0", "rank1"}
     # each rank drew its own poses: their pose generators are in different states
-    assert ckpt["rng"]["rank0"]["stream"] != ckpt["rng"]["rank1"]["stream"]
+    assert ckpt["rng"]["rank0"]["data"]["state"] != ckpt["rng"]["rank1"]["data"]["state"]

@@ -15,6 +15,7 @@ from reloc.errors import InputError
 from reloc.models.base import PoseNormalization
 from reloc.models.checkpoint import configs_from, read_checkpoint, yaml_path
 from reloc.training import synthesis as S
+from reloc.training.rng import RngRegistry
 from reloc.training.streams import SequenceStream, make_stream
 from reloc.training.train import train
 from sequences.geometry import invert_T, rotation_angle
@@ -268,30 +269,41 @@ def pose_of(batch, k: int) -> np.ndarray:
 
 
 def test_stream_replaces_frames_by_views_at_nearby_poses_and_resumes(tmp_path):
-    seq = SevenScenesSequence(tiny_kitchen(tmp_path), odometry_noise=None)
+    spec = tiny_kitchen(tmp_path)
+    seq = SevenScenesSequence(spec, odometry_noise=None)
     cfg = SynthesisConfig(mode="rotation", fraction=1.0, min_valid=0.0)
-    stream = SequenceStream([seq], TINY, 4, seed=0, synthesis=cfg, synthesis_seed=3)
+
+    def synthesising(rngs):
+        stream = SequenceStream([seq], TINY, 4, seed=0, synthesis=cfg, synthesis_rng=rngs.numpy("synthesis"))
+        return rngs.source("data", stream)
+
+    rngs = RngRegistry(3)
+    stream = synthesising(rngs)
     plain = SequenceStream([seq], TINY, 4, seed=0)
-    state = stream.state_dict()
+    state = rngs.state_dict()
     a, b = stream.next_batch(), plain.next_batch()
     for k in range(4):
         rel = invert_T(pose_of(b, k)) @ pose_of(a, k)  # the same frame order: the view's pose in its frame's camera
         assert np.linalg.norm(rel[:3, 3]) < 1e-5  # rotation mode: the camera turns, it does not move
         assert 0.5 < np.degrees(rotation_angle(rel[:3, :3])) < 60
     assert not torch.equal(a.images, b.images)
-    again = SequenceStream([seq], TINY, 4, seed=0, synthesis=cfg, synthesis_seed=3)
-    again.load_state_dict(state)
+    again_rngs = RngRegistry(3)
+    again = synthesising(again_rngs)
+    again_rngs.load_state_dict(state, where="test")
     assert torch.equal(again.next_batch().images, a.images)
-    assert "synthesis_rng" not in plain.state_dict()  # streams without synthesis keep their old state
+    plain_rngs = RngRegistry(3)
+    make_stream([spec], TINY, 4, plain_rngs)
+    assert plain_rngs.names == ("data",)  # without synthesis a stream makes no synthesis generator
 
 
 def test_depth_mode_needs_depth_and_scenes_refuse_synthesis(tmp_path):
     spec = tiny_kitchen(tmp_path / "nodepth", depth=False)
     with pytest.raises(InputError, match=r"train config \[synthesis\.mode\]: .*seq-01.* has no depth"):
-        make_stream([spec], TINY, 4, seed=0, synthesis=SynthesisConfig(mode="depth"))
-    make_stream([spec], TINY, 4, seed=0, synthesis=SynthesisConfig(mode="rotation"))  # needs none
+        make_stream([spec], TINY, 4, RngRegistry(0), synthesis=SynthesisConfig(mode="depth"))
+    make_stream([spec], TINY, 4, RngRegistry(0), synthesis=SynthesisConfig(mode="rotation"))  # needs none
     with pytest.raises(InputError, match=r"\[synthesis\.mode\]: synthetic:ceiling.* renders every pose exactly"):
-        make_stream(["synthetic:ceiling?image_size=32"], TINY, 4, seed=0, synthesis=SynthesisConfig(mode="rotation"))
+        make_stream(["synthetic:ceiling?image_size=32"], TINY, 4, RngRegistry(0),
+                    synthesis=SynthesisConfig(mode="rotation"))
 
 
 def test_training_with_depth_synthesis_stores_it_and_resumes_exactly(tmp_path):

@@ -102,7 +102,7 @@ def test_view_mix_draws_more_ambiguous_views():
     scene = open_scene("synthetic:ceiling?image_size=32")
 
     def share(ambiguous, seed=0):
-        stream = SceneStream(scene, TINY, 64, seed=seed, ambiguous_fraction=ambiguous)
+        stream = SceneStream(scene, TINY, 64, rng=np.random.default_rng([seed, 0]), ambiguous_fraction=ambiguous)
         b = stream.next_batch()
         T = np.tile(np.eye(4), (64, 1, 1))
         T[:, :3, :3], T[:, :3, 3] = b.R_B33.double().numpy(), b.t_B3.double().numpy()
@@ -113,7 +113,7 @@ def test_view_mix_draws_more_ambiguous_views():
     assert none1 > none0 + 0.25 and none1 >= 0.6
     assert torch.equal(b1.images, share(0.6)[1].images)  # seeded like every other draw
     with pytest.raises(InputError, match="no landmarks"):
-        SceneStream(open_scene("synthetic:colors"), TINY, 4, seed=0, ambiguous_fraction=0.5)
+        SceneStream(open_scene("synthetic:colors"), TINY, 4, rng=np.random.default_rng(0), ambiguous_fraction=0.5)
     with pytest.raises(InputError, match="fraction in"):
         TrainConfig(ambiguous_fraction=1.0).validate()
 
