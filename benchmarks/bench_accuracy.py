@@ -36,7 +36,6 @@ shared: the load average is printed with the figures.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -46,7 +45,7 @@ from pathlib import Path
 
 import torch
 
-from reloc.config import load_recipe, load_yaml, recipe_names, to_dict, without_critic
+from reloc.config import load_recipe, load_yaml, recipe_names, updated, without_critic
 from reloc.data import fit_recipe, open_eval_data
 from reloc.device import resolve_device
 from reloc.evaluation.evaluate import evaluate
@@ -79,7 +78,7 @@ def scene_specs(scene: str, eval_n: int, kitchen: Path) -> tuple[str, str]:
 def row_configs(variant: str, model_cfg, train_cfg, sample_cfg):
     """(class name, ModelConfig, TrainConfig, importance factor) of one method row of ``VARIANTS``."""
     method, overrides = VARIANTS[variant]
-    m_cfg = dataclasses.replace(model_cfg, **overrides)
+    m_cfg = updated(model_cfg, **overrides)
     if method == "cvae" and m_cfg.critic_depth > 0:
         return method, m_cfg, train_cfg, sample_cfg.importance_factor
     m_cfg, t_cfg, s_cfg = without_critic(m_cfg, train_cfg, sample_cfg)  # the baselines have no critic to build
@@ -94,7 +93,7 @@ def seconds_per_iter(spec: str, method: str, model_cfg, train_cfg, device: str) 
     with tempfile.TemporaryDirectory() as tmp:
         for iters in CALIBRATION_ITERS:
             start = time.perf_counter()
-            train([spec], Path(tmp) / f"{iters}.pt", model_cfg, dataclasses.replace(train_cfg, iters=iters),
+            train([spec], Path(tmp) / f"{iters}.pt", model_cfg, updated(train_cfg, iters=iters),
                   method=method, device=device)
             times.append(time.perf_counter() - start)
     diff = (times[1] - times[0]) / (CALIBRATION_ITERS[1] - CALIBRATION_ITERS[0])
@@ -175,7 +174,7 @@ def main() -> int:
             print(f"{scene}: recipe: {note}", flush=True)
         if args.config:
             m_cfg, t_cfg, s_cfg = load_yaml(args.config, m_cfg, t_cfg, s_cfg)
-        return m_cfg, dataclasses.replace(t_cfg, seed=args.seed, val_every=0), s_cfg
+        return m_cfg, updated(t_cfg, seed=args.seed, val_every=0), s_cfg
 
     configs = {s: scene_configs(s) for s in args.scenes}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -186,11 +185,11 @@ def main() -> int:
         for s in args.scenes:
             for m in args.methods:
                 method, m_cfg, t_cfg, _ = row_configs(m, *configs[s])
-                t_cfg = dataclasses.replace(t_cfg, critic_iters=0)  # calibrate the main stage only
+                t_cfg = updated(t_cfg, critic_iters=0)  # calibrate the main stage only
                 calibration[f"{s}-{m}"] = sec = seconds_per_iter(specs[s][0], method, m_cfg, t_cfg, args.device)
                 print(f"calibration {s:<8} {m:<5} {sec * 1e3:8.1f} ms/iter", flush=True)
         iters = max(1, int(args.minutes * 60 / max(calibration.values())))
-    configs = {s: (m_cfg, dataclasses.replace(t_cfg, iters=iters), s_cfg) for s, (m_cfg, t_cfg, s_cfg)
+    configs = {s: (m_cfg, updated(t_cfg, iters=iters), s_cfg) for s, (m_cfg, t_cfg, s_cfg)
                in configs.items()}
     model_cfg, train_cfg, _ = configs[args.scenes[0]]
 
@@ -199,7 +198,7 @@ def main() -> int:
 
     # "model" / "train": the first scene's configs (each row stores its own, as fitted to its scene)
     report = {"config": {"preset": args.preset, "overrides": str(args.config) if args.config else None,
-                         "model": to_dict(model_cfg), "train": to_dict(train_cfg), "iters": iters,
+                         "model": model_cfg.model_dump(), "train": train_cfg.model_dump(), "iters": iters,
                          "minutes": args.minutes, "eval_n": args.eval_n, "samples": args.samples,
                          "gamma": {s: GAMMA[s] for s in args.scenes}, "threads": args.threads,
                          "calibration_s_per_iter": calibration, "seed": args.seed,
@@ -225,8 +224,8 @@ def main() -> int:
                               progress=not args.no_progress, total=len(frames), importance_factor=factor)
             # train_cpu_seconds: CPU time of this process over all its threads, which a pause does not count
             row = {"scene": s, "method": m, "checkpoint": str(ckpt), "reused": reuse, "train_seconds": train_s,
-                   "train_cpu_seconds": cpu_s, "eval_spec": eval_spec, "model": to_dict(m_cfg),
-                   "train": to_dict(t_cfg), "importance_factor": factor, "load_average": os.getloadavg()[0],
+                   "train_cpu_seconds": cpu_s, "eval_spec": eval_spec, "model": m_cfg.model_dump(),
+                   "train": t_cfg.model_dump(), "importance_factor": factor, "load_average": os.getloadavg()[0],
                    "eval": result.to_dict()}
             report["results"].append(row)
             loose = threshold_key(*THRESHOLDS[-1])

@@ -27,7 +27,6 @@ import statistics
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from reloc.config import ModelConfig, load_recipe  # noqa: E402
+from reloc.config import ModelConfig, load_recipe, updated  # noqa: E402
 from reloc.inference.engines import OnnxFeatures, export_onnx, onnxruntime_available  # noqa: E402
 from reloc.models import build_model  # noqa: E402
 from reloc.models.base import PoseNormalization  # noqa: E402
@@ -218,7 +217,7 @@ def bench_training(cfg_name: str, steps: int) -> dict:
     R = torch.eye(3).expand(b, 3, 3).contiguous()
     t = torch.rand(b, 3)
     g = torch.Generator().manual_seed(0)
-    tcfg = replace(tcfg, critic_iters=0)
+    tcfg = updated(tcfg, critic_iters=0)
 
     def step():
         loss, _ = model(x, R, t, step=10_000, cfg=tcfg, generator=g)

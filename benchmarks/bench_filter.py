@@ -27,6 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from filter import FilterConfig, ParticleFilter, se3_exp
+from filter.settings import default_of
 
 
 def _pose(x, y, yaw, z=1.5):
@@ -49,17 +50,18 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--modes", type=int, default=4, choices=[1, 2, 3, 4],
                     help="copies of the pose the view fits (1: an unambiguous view, every sample near the truth)")
-    ap.add_argument("--threads", type=int, default=FilterConfig.n_threads,
+    ap.add_argument("--threads", type=int, default=default_of(FilterConfig, "n_threads"),
                     help="KDE threads (default: the filter's; the machine has 2 cores, and a second KDE thread "
                          "costs more than it saves on this VM)")
     ap.add_argument("--particles", type=int, default=2000)
     ap.add_argument("--samples", type=int, default=1000)
-    ap.add_argument("--kde-max-samples", type=int, default=FilterConfig.kde_max_samples)
+    ap.add_argument("--kde-max-samples", type=int, default=default_of(FilterConfig, "kde_max_samples"))
     ap.add_argument("--resample-backend", default="numpy", choices=["numpy", "filterpy"])
     ap.add_argument("--force-resample", action="store_true")
-    ap.add_argument("--mode-weight-power", type=float, default=FilterConfig.mode_weight_power,
+    ap.add_argument("--mode-weight-power", type=float, default=default_of(FilterConfig, "mode_weight_power"),
                     help="1 = the plain KDE (no clustering of the samples)")
-    ap.add_argument("--injection-min-top-share", type=float, default=FilterConfig.injection_min_top_share,
+    ap.add_argument("--injection-min-top-share", type=float,
+                    default=default_of(FilterConfig, "injection_min_top_share"),
                     help="the ambiguity gate (0 = off)")
     args = ap.parse_args()
 

@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 
 import numpy as np
 import torch
 
-from reloc.config import ModelConfig, load_recipe
+from reloc.config import ModelConfig, load_recipe, updated
 from reloc.device import bf16_is_fast
 from reloc.inference.sampling import prepare_images, sample_tensors
 from reloc.models import build_model
@@ -51,7 +50,7 @@ def main() -> None:
     generator = torch.Generator().manual_seed(0)
     for size in (128, 224):
         for head, kw in (("paper", {}), ("cpu preset", dict(load_recipe("cpu").model.__dict__))):
-            cfg = replace(ModelConfig(**kw), image_size=size, resize_size=size)
+            cfg = updated(ModelConfig(**kw), image_size=size, resize_size=size)
             torch.manual_seed(0)
             model = build_model("cvae", cfg, norm).eval()
             x = torch.rand(1, 3, size, size)
@@ -63,7 +62,7 @@ def main() -> None:
     with torch.inference_mode():
         med, p10 = timed(lambda: model.sample_from_features(feats, args.n, generator), args.reps)
     print(f"decoder alone, {args.n} latents: median {med:.2f} ms (p10 {p10:.2f})")
-    critic_model = build_model("cvae", replace(model.config, critic_depth=3), norm).eval()
+    critic_model = build_model("cvae", updated(model.config, critic_depth=3), norm).eval()
     with torch.inference_mode():
         for factor in (1, 8):
             med, p10 = timed(lambda k=factor: sample_tensors(critic_model, x, args.n, features=feats,

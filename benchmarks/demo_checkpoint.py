@@ -11,7 +11,6 @@ of them, and the first 30, which the test suite re-measures).
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -57,7 +56,7 @@ def main() -> int:
         "iterations": int(full["iteration"]),
         "source_checkpoint_sha256": sha256(args.checkpoint),
         "shipped_checkpoint_sha256": sha256(SHIPPED_CHECKPOINT),
-        "sample_config": asdict(model.sample_config),
+        "sample_config": model.sample_config.model_dump(),
         "measured_on": cpu_model(),
         "demo_views": every.to_dict(),
         "first_30_views": first.to_dict(),

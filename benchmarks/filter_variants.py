@@ -25,7 +25,6 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +32,7 @@ import torch
 import yaml
 
 from filter import FilterConfig
+from reloc.config import updated
 from reloc.localization.kidnap import summarize_runs
 from reloc.localization.pipeline import LocalizeConfig, localize
 from reloc.localization.sources import open_sample_source
@@ -90,7 +90,7 @@ def main() -> int:
         seq = make()
         samples, model = open_sample_source(args.checkpoint, n=args.samples, seed=r, device="cpu", model=model)
         for name, overrides in variants.items():
-            m = localize(seq, samples, replace(configs(overrides, args.samples), seed=r), progress=False).metrics
+            m = localize(seq, samples, updated(configs(overrides, args.samples), seed=r), progress=False).metrics
             per_frame = m.pop("per_frame")
             m["sequence_label"] = label
             m["confidence_mean"] = (float(np.mean([p["confidence"] for p in per_frame]))

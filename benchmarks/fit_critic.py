@@ -13,7 +13,6 @@ has the same layers (``--fresh`` starts anew). Prints the wall-clock time it too
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from reloc.config import updated
 from reloc.errors import RelocError
 from reloc.models import build_model
 from reloc.models.checkpoint import load_checkpoint, save_checkpoint
@@ -55,7 +55,7 @@ def main() -> int:
         raise SystemExit(str(exc)) from None
     if base.method != "cvae":
         raise SystemExit(f"{args.checkpoint} [method]: the critic needs a cvae checkpoint, got {base.method!r}")
-    cfg = dataclasses.replace(base.config, critic_depth=args.depth)
+    cfg = updated(base.config, critic_depth=args.depth)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(derived_seed(args.seed, 0, "critic"))
         model = build_model(base.method, cfg, base.normalization)
@@ -65,7 +65,7 @@ def main() -> int:
     missing, unexpected = model.load_state_dict(state, strict=False)
     assert not unexpected and all(k.startswith("critic") for k in missing), (missing, unexpected)
     model.inference_precision, model.data_specs = base.inference_precision, base.data_specs
-    train_cfg = dataclasses.replace(base.train_config, seed=args.seed, batch_size=args.batch_size,
+    train_cfg = updated(base.train_config, seed=args.seed, batch_size=args.batch_size,
                                     critic_negatives=args.negatives, critic_jitter_t=args.jitter_t,
                                     critic_jitter_deg=args.jitter_deg, critic_iters=args.iters,
                                     critic_pool=args.pool, critic_lr=args.lr)

@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from reloc.config import SynthesisConfig
+from reloc.config import SynthesisConfig, updated
 from reloc.data import open_data
 from reloc.outputs import provenance
 from reloc.training.synthesis import camera_motion, depth_view, fill_invalid, resize_frame, rotation_view, synthesize
@@ -73,7 +72,7 @@ def time_views(seq, cfg: SynthesisConfig, n: int) -> None:
     for size in (128, min(frame.image.shape[:2])):
         image, depth, K = resize_frame(frame.image, frame.depth_m, frame.intrinsics, size)
         for mode in ("rotation", "depth"):
-            mode_cfg = replace(cfg, mode=mode, min_valid=0.0)  # every view is completed, filled included
+            mode_cfg = updated(cfg, mode=mode, min_valid=0.0)  # every view is completed, filled included
             costs = []
             for _ in range(n):
                 start = time.perf_counter()

@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import argparse
 import ast
-import dataclasses
 import time
 
 import torch
 
 from filter import FilterConfig
+from filter.settings import updated
 from reloc.localization.kidnap import KidnapConfig, kidnap_experiment
 from reloc.localization.pipeline import LocalizeConfig
 from reloc.localization.sources import open_sample_source, scene_overrides_of
@@ -53,7 +53,7 @@ def main() -> None:
     for name, (localize_kw, filter_kw) in variants.items():
         t0 = time.time()
         lcfg = LocalizeConfig(n_samples=1000, seed=args.filter_seed,
-                              filter=dataclasses.replace(FilterConfig(), **filter_kw), **localize_kw)
+                              filter=updated(FilterConfig(), **filter_kw), **localize_kw)
         res = kidnap_experiment(scene, make_samples, KidnapConfig(runs=args.runs, frames=300,
                                 first_seed=args.first_seed, localize=lcfg),
                                 setups={"cvae": ("cvae", "augmented")}, progress=False)

@@ -17,29 +17,40 @@ at centimetre noise the two differ far below the noise itself.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
+from pydantic import ConfigDict, Field
 
+from .errors import FilterError
 from .kernels import predict_poses, tangent_noise
 from .se3 import rotation_angle, se3_exp_rows
+from .settings import Settings
 
 
-@dataclass
-class MotionNoise:
-    alpha1: float = 0.05  # rotation noise per radian of rotation
-    alpha2: float = 0.02  # rotation noise (rad) per metre of translation
-    alpha3: float = 0.05  # translation noise per metre of translation
-    alpha4: float = 0.01  # translation noise (m) per radian of rotation
-    floor_trans_m: float = 0.01  # added in quadrature: diffusion even for a zero increment
-    floor_rot_deg: float = 0.5
-    no_odometry_trans_m: float = 0.05  # sigmas used when there is no odometry at all (T_prev_cur None)
-    no_odometry_rot_deg: float = 3.0
+class MotionNoise(Settings):
+    """The motion model's noise (AMCL alphas, same meaning as sequences/odometry.py; floors added in quadrature)."""
+
+    model_config = ConfigDict(frozen=False, validate_assignment=True)
+    settings_error: ClassVar[type[Exception]] = FilterError
+    settings_where: ClassVar[str] = "FilterConfig.motion"
+    settings_field: ClassVar[str] = "{where}.{path}"
+
+    alpha1: float = Field(0.05, description="rotation noise per radian of rotation")
+    alpha2: float = Field(0.02, description="rotation noise (rad) per metre of translation")
+    alpha3: float = Field(0.05, description="translation noise per metre of translation")
+    alpha4: float = Field(0.01, description="translation noise (m) per radian of rotation")
+    floor_trans_m: float = Field(0.01, description="added in quadrature: diffusion even for a zero increment, m")
+    floor_rot_deg: float = Field(0.5, description="the same for rotation, degrees")
+    no_odometry_trans_m: float = Field(0.05, description="translation sigma without odometry (T_prev_cur None), m")
+    no_odometry_rot_deg: float = Field(3.0, description="rotation sigma without odometry, degrees")
     # Without odometry for a known time dt (a gap in a recording), a random walk whose spread grows with the
     # time elapsed, as a robot that kept moving unseen: sigma = rate * sqrt(dt), in place of the per-frame
     # sigmas above. sqrt(dt) makes the spread after a gap independent of how many frames fell into it.
-    no_odometry_trans_m_per_sqrt_s: float = 0.2
-    no_odometry_rot_deg_per_sqrt_s: float = 12.0
+    no_odometry_trans_m_per_sqrt_s: float = Field(0.2, description="translation random walk over a gap of known "
+                                                  "duration, m per sqrt(s)")
+    no_odometry_rot_deg_per_sqrt_s: float = Field(12.0, description="rotation random walk over such a gap, degrees "
+                                                  "per sqrt(s)")
 
     def sigmas(self, T_prev_cur: np.ndarray | None, dt_s: float | None = None) -> tuple[float, float]:
         """(sigma_trans in m, sigma_rot in rad) for one increment, floors included.

@@ -42,10 +42,13 @@ from __future__ import annotations
 
 import math
 import time
+import typing
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
+from pydantic import ConfigDict, Field
 
 from .errors import FilterError
 from .estimate import Hypothesis, cluster_hypotheses
@@ -54,10 +57,12 @@ from .kernels import rotation_errors
 from .measurement import kde_likelihood, logsumexp, sample_modes, top_mode_share
 from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
-from .resample import BACKENDS, METHODS, resample_indexes
+from .resample import ResampleBackend, ResampleMethod, resample_indexes
 from .se3 import make_T, rotation_angle
+from .settings import Settings
 
-INJECTION_MODES = ("augmented", "constant", "none")
+InjectionMode = typing.Literal["augmented", "constant", "none"]
+INJECTION_MODES = typing.get_args(InjectionMode)
 
 _BLAS = None  # threadpoolctl controllers of the loaded OpenBLAS libraries, found at the first step
 
@@ -90,42 +95,63 @@ def _blas_limit(n_threads: int | None):
             lib.set_num_threads(n)
 
 
-@dataclass
-class FilterConfig:
+class FilterConfig(Settings):
+    """The particle filter: particles, motion and measurement models, re-injection, resampling, estimate."""
+
+    model_config = ConfigDict(frozen=False, validate_assignment=True)
+    settings_error: ClassVar[type[Exception]] = FilterError
+    settings_where: ClassVar[str] = "FilterConfig"
+    settings_field: ClassVar[str] = "{where}.{path}"
+
     # --- particles and randomness
-    n_particles: int = 2000  # N
-    n_threads: int = 1  # threads for the KDE rows (numpy releases the GIL); 2 pays only on idle cores
-    blas_threads: int | None = 1  # numpy's BLAS threads during a step (threadpoolctl); None: leave alone
+    n_particles: int = Field(2000, ge=1, description="N, the number of particles")
+    n_threads: int = Field(1, ge=1, description="threads for the KDE rows (numpy releases the GIL); 2 pays only "
+                           "on idle cores")
+    blas_threads: int | None = Field(1, ge=1, description="numpy's BLAS threads during a step (threadpoolctl); "
+                                     "null: leave them alone")
     # --- motion model (AMCL alphas, same meaning as sequences/odometry.py; floors added in quadrature)
-    motion: MotionNoise = field(default_factory=MotionNoise)
+    motion: MotionNoise = Field(default_factory=MotionNoise, strict=False, description="the motion model's noise")
     # --- measurement model (KDE of the pose samples)
-    bandwidth_trans_m: float = 0.15  # h: std of the Gaussian translation kernel
-    bandwidth_rot_deg: float = 8.0  # s: std (small angles) of the chordal rotation kernel
+    bandwidth_trans_m: float = Field(0.15, gt=0, description="h: std of the Gaussian translation kernel, m")
+    bandwidth_rot_deg: float = Field(8.0, gt=0, description="s: std (small angles) of the chordal rotation kernel, "
+                                     "degrees")
     # eps in (0, 1): mixture weight of the outlier term; caps a frame's likelihood ratio at ~1/eps, so that a
     # learned posterior that misses the true mode on a run of similar frames cannot wipe out the belief.
     # 0.2 with the 0.9 gate below: chosen together on the tuning sequences 0-39 for the cpu recipe's
     # critic-sampled proposal (archive: cpu-recipe; 0.1 with gate 0.8 before, archive: kidnap-modebal).
-    outlier_weight: float = 0.2
-    likelihood_power: float = 0.3  # beta in (0, 1]: weights use l^beta (tempering; see the module docstring)
-    kde_max_samples: int | None = 256  # random subset of the samples used by the KDE (None: all; speed)
+    outlier_weight: float = Field(0.2, gt=0, lt=1, description="eps: mixture weight of the outlier term of the "
+                                  "likelihood")
+    likelihood_power: float = Field(0.3, gt=0, le=1, description="beta: weights use l^beta (tempering; see the "
+                                    "module docstring)")
+    kde_max_samples: int | None = Field(256, ge=1, description="random subset of the samples used by the KDE "
+                                        "(null: all)")
     # Mode balancing (measurement.py, _mode_balanced): the samples are clustered into modes (cells of
     # mode_cell_m, rotations split at mode_rot_deg) and each mode's share of the samples enters the
     # likelihood as (share / largest share) ** mode_weight_power; 1 = the plain KDE, 0 = every proposed mode
     # fully supported. Modes under mode_min_fraction of the samples are scaled down.
-    mode_weight_power: float = 0.25
-    mode_cell_m: float = 0.3
-    mode_rot_deg: float = 30.0
-    mode_min_fraction: float = 0.05
-    kde_n_reference: int = 64  # samples at which the KDE's own mean density p_bar is estimated
-    check_rotations: bool = True  # reject (FilterError) sample rotations that are not rotations
-    rotation_tol: float = 1e-2  # max |R^T R - I| accepted by that check
+    mode_weight_power: float = Field(0.25, ge=0, le=1, description="mode balancing: a mode enters as (share / "
+                                     "largest share) ** this; 1: the plain KDE")
+    mode_cell_m: float = Field(0.3, gt=0, description="mode balancing: translation cell of a mode, m")
+    mode_rot_deg: float = Field(30.0, gt=0, description="mode balancing: rotations further apart split a mode, "
+                                "degrees")
+    mode_min_fraction: float = Field(0.05, gt=0, le=1, description="mode balancing: modes under this share of the "
+                                     "samples are scaled down")
+    kde_n_reference: int = Field(64, ge=1, description="samples at which the KDE's own mean density p_bar is "
+                                 "estimated")
+    check_rotations: bool = Field(True, description="reject (FilterError) sample rotations that are not rotations")
+    rotation_tol: float = Field(1e-2, gt=0, description="max |R^T R - I| accepted by that check")
     # --- seeding and re-injection
-    seed_spread_scale: float = 0.5  # initial / injected particles: samples perturbed by scale * bandwidth
-    injection: str = "augmented"  # "augmented" (Augmented MCL) | "constant" | "none"
-    alpha_slow: float = 0.02  # rate of the slow running average of the mean likelihood (~50 frames)
-    alpha_fast: float = 0.3  # rate of the fast running average (~3 frames)
-    constant_injection: float = 0.0  # fraction injected every step ("constant" mode; added in "augmented")
-    max_injection: float = 0.5  # never replace more than this fraction of the particles in one step
+    seed_spread_scale: float = Field(0.5, ge=0, description="initial / injected particles: samples perturbed by "
+                                     "this many kernel bandwidths")
+    injection: InjectionMode = Field("augmented", description="re-injection rule: Augmented MCL, a constant "
+                                     "fraction, or none")
+    alpha_slow: float = Field(0.02, gt=0, le=1, description="rate of the slow running average of the mean "
+                              "likelihood (~50 frames)")
+    alpha_fast: float = Field(0.3, gt=0, le=1, description="rate of the fast running average (~3 frames)")
+    constant_injection: float = Field(0.0, ge=0, le=1, description="fraction injected every step (\"constant\"; "
+                                      "added in \"augmented\")")
+    max_injection: float = Field(0.5, ge=0, le=1, description="never replace more than this fraction of the "
+                                 "particles in one step")
     # Ambiguity gate (0 turns it off: inject from every frame, the book's rule). Inject only from frames whose
     # proposal samples are unambiguous: their largest mode (the clustering of the mode-balanced KDE, on up to
     # kde_max_samples of them) holds at least this share. A view that fits several copies of the room proposes
@@ -135,98 +161,61 @@ class FilterConfig:
     # injection_held_back`` says so on every such frame). 0.9 (with outlier_weight 0.2) was chosen on the
     # tuning sequences (archive: cpu-recipe; 0.8 for the older proposal, archive: kidnap-gate). The uniform
     # proposal is never gated (reloc's pipeline).
-    injection_min_top_share: float = 0.9
+    injection_min_top_share: float = Field(0.9, ge=0, le=1, description="ambiguity gate: inject only from frames "
+                                           "whose largest proposal mode holds this share (0: off)")
     # Evidence over time (filter/evidence.py; 0 turns it off, leaving Augmented MCL's rule and the gate): a lost
     # filter injects only once the proposal has named one place, moved by the odometry, on this many consecutive
     # unambiguous frames (within evidence_gate_m / evidence_gate_deg from frame to frame), and only where the
     # belief holds under injection_max_belief_support of its weight (within belief_gate_m), and only from that
     # place's samples. One confident frame, or frames whose proposals jump around (a view off the training path),
     # inject nothing.
-    injection_evidence_frames: int = 0
-    evidence_gate_m: float = 0.3
-    evidence_gate_deg: float = 20.0
-    injection_max_belief_support: float = 0.1
-    belief_gate_m: float = 0.3  # ... within this distance of the place (and evidence_gate_deg)
+    injection_evidence_frames: int = Field(0, ge=0, description="evidence rule: consecutive unambiguous frames "
+                                           "naming one place before a lost filter injects (0: off)")
+    evidence_gate_m: float = Field(0.3, gt=0, description="evidence rule: the place may move this much from frame "
+                                   "to frame, m")
+    evidence_gate_deg: float = Field(20.0, gt=0, description="evidence rule: ... and this much in rotation, degrees")
+    injection_max_belief_support: float = Field(0.1, ge=0, le=1, description="evidence rule: inject only where the "
+                                                "belief holds under this share of its weight")
+    belief_gate_m: float = Field(0.3, gt=0, description="evidence rule: ... within this distance of the place, m")
     # Lost by the likelihood itself (0: off; with the evidence rule only): a filter whose fast mean likelihood is
     # under this also counts as lost, and injects evidence_injection of the particles at a place the evidence
     # names. Augmented MCL cannot see a filter that locked onto a look-alike copy: its slow average sinks to the
     # same low level, and w_fast / w_slow returns to 1.
-    lost_likelihood: float = 0.0
-    evidence_injection: float = 0.25
+    lost_likelihood: float = Field(0.0, ge=0, le=1, description="evidence rule: a fast mean likelihood under this "
+                                   "also counts as lost (0: off)")
+    evidence_injection: float = Field(0.25, ge=0, le=1, description="evidence rule: fraction of the particles "
+                                      "injected at the place the evidence names")
     # True: Augmented MCL's own injections also wait for the evidence (the rule replaces the book's); False: they
     # go on as without the rule (with the ambiguity gate), and besides them the evidence alone, whatever the
     # likelihood, injects evidence_injection of the particles at the place it names (lost_likelihood unused).
-    augmented_needs_evidence: bool = True
+    augmented_needs_evidence: bool = Field(True, description="evidence rule: Augmented MCL's own injections also "
+                                           "wait for the evidence")
     # --- resampling
-    resample_method: str = "systematic"  # systematic | stratified | multinomial | residual
-    resample_backend: str = "numpy"  # "numpy" (vectorised, same draws) | "filterpy" (see resample.py)
-    ess_threshold: float = 0.5  # resample when ESS < ess_threshold * N
+    resample_method: ResampleMethod = Field("systematic", description="resampling algorithm")
+    resample_backend: ResampleBackend = Field("numpy", description="\"numpy\" (vectorised, same draws) or "
+                                              "\"filterpy\" (see resample.py)")
+    ess_threshold: float = Field(0.5, ge=0, le=1, description="resample when ESS < this * N")
     # --- estimate
-    cluster_cell_m: float = 0.3  # translation grid cell for clustering particles into hypotheses
-    cluster_rot_deg: float = 30.0  # rotations further apart than this split a translation cluster
-    cluster_min_cell_weight: float = 1e-3  # lighter grid cells do not connect clusters (stray particles)
-    hypothesis_min_weight: float = 0.02  # hypotheses lighter than this are not reported / counted
-    converged_weight: float = 0.8  # converged: top hypothesis weight >= this ...
-    converged_trans_std_m: float = 0.3  # ... and its translation std (largest axis) < this
+    cluster_cell_m: float = Field(0.3, gt=0, description="translation grid cell for clustering particles into "
+                                  "hypotheses, m")
+    cluster_rot_deg: float = Field(30.0, gt=0, description="rotations further apart than this split a translation "
+                                   "cluster, degrees")
+    cluster_min_cell_weight: float = Field(1e-3, ge=0, le=1, description="lighter grid cells do not connect "
+                                           "clusters (stray particles)")
+    hypothesis_min_weight: float = Field(0.02, ge=0, le=1, description="hypotheses lighter than this are not "
+                                         "reported / counted")
+    converged_weight: float = Field(0.8, ge=0, le=1, description="converged: top hypothesis weight >= this ...")
+    converged_trans_std_m: float = Field(0.3, gt=0, description="... and its translation std (largest axis) < "
+                                         "this, m")
     # Continuity of the reported estimate: the hypothesis that continues the previous estimate (moved by the
     # odometry; within persistence_gate_m / persistence_gate_deg) stays the estimate while its weight is at
     # least ``estimate_persistence`` times the heaviest one's; 0 reports the heaviest hypothesis every frame.
     # Without it, two hypotheses of similar weight (a learned posterior missing the true mode for a few
     # frames, Augmented MCL injecting at its wrong modes) make the estimate jump between them.
-    estimate_persistence: float = 0.5
-    persistence_gate_m: float = 0.5
-    persistence_gate_deg: float = 30.0
-
-    def __post_init__(self):
-        if isinstance(self.motion, dict):  # e.g. a config read from YAML / JSON
-            self.motion = MotionNoise(**self.motion)
-
-        def bad(name, expected):
-            raise FilterError(f"FilterConfig.{name}: expected {expected}, got {getattr(self, name)!r}")
-
-        if not (isinstance(self.n_particles, int) and self.n_particles >= 1):
-            bad("n_particles", "an integer >= 1")
-        if not (isinstance(self.n_threads, int) and self.n_threads >= 1):
-            bad("n_threads", "an integer >= 1")
-        if self.blas_threads is not None and not (isinstance(self.blas_threads, int) and self.blas_threads >= 1):
-            bad("blas_threads", "None or an integer >= 1")
-        for name in ("bandwidth_trans_m", "bandwidth_rot_deg", "cluster_cell_m", "cluster_rot_deg",
-                     "converged_trans_std_m", "rotation_tol", "persistence_gate_m", "persistence_gate_deg",
-                     "mode_cell_m", "mode_rot_deg"):
-            if not getattr(self, name) > 0:
-                bad(name, "a positive number")
-        if not 0 <= self.mode_weight_power <= 1:
-            bad("mode_weight_power", "a number in [0, 1]")
-        if not 0 < self.mode_min_fraction <= 1:
-            bad("mode_min_fraction", "a number in (0, 1]")
-        for name in ("alpha_slow", "alpha_fast", "likelihood_power"):
-            if not 0 < getattr(self, name) <= 1:
-                bad(name, "a number in (0, 1]")
-        if not 0 < self.outlier_weight < 1:
-            bad("outlier_weight", "a number in (0, 1)")
-        for name in ("constant_injection", "max_injection", "ess_threshold", "hypothesis_min_weight",
-                     "injection_min_top_share", "injection_max_belief_support", "lost_likelihood",
-                     "evidence_injection",
-                     "converged_weight", "cluster_min_cell_weight", "estimate_persistence"):
-            if not 0 <= getattr(self, name) <= 1:
-                bad(name, "a number in [0, 1]")
-        if self.kde_max_samples is not None and not self.kde_max_samples >= 1:
-            bad("kde_max_samples", "None or an integer >= 1")
-        if not self.kde_n_reference >= 1:
-            bad("kde_n_reference", "an integer >= 1")
-        if not (isinstance(self.injection_evidence_frames, int) and self.injection_evidence_frames >= 0):
-            bad("injection_evidence_frames", "an integer >= 0 (0: off)")
-        for name in ("evidence_gate_m", "evidence_gate_deg", "belief_gate_m"):
-            if not getattr(self, name) > 0:
-                bad(name, "a positive number")
-        if not self.seed_spread_scale >= 0:
-            bad("seed_spread_scale", "a number >= 0")
-        if self.injection not in INJECTION_MODES:
-            bad("injection", f"one of {INJECTION_MODES}")
-        if self.resample_method not in METHODS:
-            bad("resample_method", f"one of {METHODS}")
-        if self.resample_backend not in BACKENDS:
-            bad("resample_backend", f"one of {BACKENDS}")
+    estimate_persistence: float = Field(0.5, ge=0, le=1, description="the estimate continuing the previous one "
+                                        "stays while it weighs this much of the heaviest (0: off)")
+    persistence_gate_m: float = Field(0.5, gt=0, description="... continuing: within this distance, m")
+    persistence_gate_deg: float = Field(30.0, gt=0, description="... and this rotation, degrees")
 
 
 @dataclass

@@ -25,14 +25,17 @@ copies of particle i is exactly ``N w_i``.
 from __future__ import annotations
 
 import threading
+import typing
 
 import numpy as np
 from filterpy.monte_carlo import resampling as _fp
 
 from .errors import FilterError
 
-METHODS = ("systematic", "stratified", "multinomial", "residual")
-BACKENDS = ("numpy", "filterpy")
+ResampleMethod = typing.Literal["systematic", "stratified", "multinomial", "residual"]
+ResampleBackend = typing.Literal["numpy", "filterpy"]
+METHODS = typing.get_args(ResampleMethod)
+BACKENDS = typing.get_args(ResampleBackend)
 
 _FILTERPY_LOCK = threading.Lock()
 

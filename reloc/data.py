@@ -15,7 +15,6 @@ of ``image_size`` is cropped (randomly in training when augmentation asks for it
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from urllib.parse import parse_qsl
 
@@ -23,7 +22,7 @@ import cv2
 import numpy as np
 import torch
 
-from reloc.config import ModelConfig, SampleConfig, TrainConfig, without_critic
+from reloc.config import ModelConfig, SampleConfig, TrainConfig, updated, without_critic
 from reloc.errors import InputError
 from sequences.base import Sequence
 
@@ -168,7 +167,7 @@ def fit_recipe(name: str, model: ModelConfig, train: TrainConfig, sample: Sample
         if not landmarks:
             notes.append(f"{name}'s ambiguous_fraction {train.ambiguous_fraction:g} is for synthetic scenes with "
                          f"landmarks; 0 for {', '.join(data)}")
-            train = replace(train, ambiguous_fraction=0.0)
+            train = updated(train, ambiguous_fraction=0.0)
     if method != "cvae" and (model.critic_depth or train.critic_iters):
         notes.append(f"{name}'s importance critic is the CVAE's; none for --method {method}")
         model, train, sample = without_critic(model, train, sample)

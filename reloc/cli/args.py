@@ -150,14 +150,12 @@ def add_sampling_args(p) -> None:
 def filter_config(args, **fields):
     """The FilterConfig of ``localize`` / ``kidnap``: defaults, then ``--filter-config``, then ``--particles`` and
     ``fields`` (flags such as ``--injection``); a flag left out (None) keeps the file's value."""
-    from dataclasses import replace
-
     from filter import FilterConfig
-    from reloc.config import load_filter_yaml
+    from reloc.config import load_filter_yaml, updated
 
     cfg = load_filter_yaml(args.filter_config) if args.filter_config is not None else FilterConfig()
     given = {"n_particles": args.particles, **fields}
-    return replace(cfg, **{k: v for k, v in given.items() if v is not None})
+    return updated(cfg, **{k: v for k, v in given.items() if v is not None})
 
 
 def fmt(value, spec: str = ".3f") -> str:

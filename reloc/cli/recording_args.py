@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from filter.settings import default_of
 from reloc.cli.args import positive_int
 from reloc.visualization.recording_content import RecordingConfig
 from reloc.visualization.recording_lifecycle import DEFAULT_CONNECT_URL, NullRecorder, Recorder, make_recorder
@@ -25,7 +26,8 @@ def add_rerun_args(parser: argparse.ArgumentParser) -> None:
         help=f"stream the recording to a running Rerun viewer (default: {DEFAULT_CONNECT_URL})")
     parser.add_argument("--serve", action="store_true",
                         help="host a Rerun gRPC server and web viewer in this process and stream to it")
-    parser.add_argument("--record-every", type=positive_int, default=RecordingConfig.heavy_every, metavar="N",
+    parser.add_argument("--record-every", type=positive_int, default=default_of(RecordingConfig, "heavy_every"),
+                        metavar="N",
                         help="log the camera image, sample cloud, particles and hypotheses every N-th frame "
                              "and at every event (default: every frame); poses, trajectories, errors, plots "
                              "and events are logged every frame")
@@ -33,7 +35,8 @@ def add_rerun_args(parser: argparse.ArgumentParser) -> None:
 
 def recording_config_from_args(args: argparse.Namespace) -> RecordingConfig:
     """The ``RecordingConfig`` of ``--record-every`` (the defaults elsewhere)."""
-    return RecordingConfig(heavy_every=int(getattr(args, "record_every", RecordingConfig.heavy_every)))
+    default = default_of(RecordingConfig, "heavy_every")
+    return RecordingConfig(heavy_every=int(getattr(args, "record_every", default)))
 
 
 def make_recorder_from_args(args: argparse.Namespace, **kwargs: Any) -> Recorder | NullRecorder:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 
@@ -38,7 +37,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from reloc.config import default_recipe, load_recipe, load_yaml
+    from reloc.config import default_recipe, load_recipe, load_yaml, updated
     from reloc.data import fit_recipe
     from reloc.device import resolve_device
     from reloc.errors import InputError
@@ -69,7 +68,7 @@ def run(args) -> int:
         if args.config:
             model_cfg, train_cfg, sample_cfg = load_yaml(args.config, model_cfg, train_cfg, sample_cfg)
         if args.seed is not None:
-            train_cfg = replace(train_cfg, seed=args.seed)
+            train_cfg = updated(train_cfg, seed=args.seed)
     result = train(args.data, args.out, model_cfg, train_cfg, sample_cfg, method=args.method, iters=args.iters,
                    val=args.val,
                    device=args.device, resume=args.resume, overwrite=args.overwrite,

@@ -26,10 +26,11 @@ is below the filter's (never raised). A model measured as exact leaves the filte
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from filter.settings import updated
 from reloc.errors import InputError
 
 _TRANS_GRID_M = np.geomspace(0.01, 2.0, 48)
@@ -58,7 +59,7 @@ class MeasurementNoise:
 
     def apply(self, cfg):
         """``cfg`` (a filter.FilterConfig) with its kernel widened and its likelihood tempered to this noise."""
-        return replace(cfg, bandwidth_trans_m=max(cfg.bandwidth_trans_m, self.trans_m),
+        return updated(cfg, bandwidth_trans_m=max(cfg.bandwidth_trans_m, self.trans_m),
                        bandwidth_rot_deg=max(cfg.bandwidth_rot_deg, self.rot_deg),
                        likelihood_power=min(cfg.likelihood_power, 1.0 / max(1.0, self.correlation_frames)))
 

@@ -11,10 +11,12 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import ClassVar
 
-from reloc.config import ModelConfig, SampleConfig, TrainConfig, load_recipe
+from pydantic import ConfigDict, Field
+
+from reloc.config import ModelConfig, RelocSettings, SampleConfig, TrainConfig, load_recipe, updated
 from reloc.errors import InputError
 from reloc.localization.pipeline import LocalizeConfig
 from reloc_io import OutputError, OutputSet
@@ -24,40 +26,46 @@ SHIPPED_CHECKPOINT = ASSETS / "demo_ceiling.pt"
 SHIPPED_PROVENANCE = ASSETS / "demo_ceiling.json"
 
 
-@dataclass
-class DemoConfig:
-    scene: str = "ceiling"
-    layout_seed: int = 0
-    recipe: str = "demo"  # what ``retrain`` trains (the shipped checkpoint was trained with it)
+class DemoConfig(RelocSettings):
+    """The demo: the scene, the recipe --retrain trains, the test sequence, the single-image evaluation."""
+
+    model_config = ConfigDict(frozen=False, validate_assignment=True)
+    settings_where: ClassVar[str] = "demo config"
+
+    scene: str = Field("ceiling", description="the synthetic scene")
+    layout_seed: int = Field(0, description="its layout")
+    recipe: str = Field("demo", description="what retrain trains (the shipped checkpoint was trained with it)")
     # With ``retrain``: TrainConfig fields replaced on the recipe's (e.g. {"iters": 50} for a smoke test).
-    train_overrides: dict = field(default_factory=dict)
+    train_overrides: dict = Field(default_factory=dict, description="with retrain: TrainConfig fields replaced on "
+                                  "the recipe's")
     # The test sequence (never used for training or tuning), chosen from the scene's ground truth alone (no
     # model or filter run): the first seed from 2025 up whose kidnapping lands where the view fits >= 4 copies
     # of the room and a view that names the place comes 3-10 frames later (6 copies, unique from frame 154), so
     # the demo shows the gate waiting through the ambiguity and the re-injection that follows.
     # tests/reloc/localization/test_demo.py checks it. Seed 2024 lands in a stretch with no unique view
     # for 64 frames (the kidnapped-robot benchmark's evaluation sequences hold both kinds).
-    sequence_seed: int = 2040
-    frames: int = 300
-    kidnap_at: int = 150
+    sequence_seed: int = Field(2040, description="the test sequence (never used for training or tuning)")
+    frames: int = Field(300, description="its frames")
+    kidnap_at: int = Field(150, description="the frame of its kidnapping")
     # The single-image evaluation: the held-out views of `reloc evaluate` (synthetic:ceiling?n=200&seed=1000),
     # so that the demo prints the figures the README reports for its checkpoint.
-    eval_views: int = 200
-    eval_seed: int = 1000
-    seed: int = 0
-    localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+    eval_views: int = Field(200, description="held-out views of the single-image evaluation")
+    eval_seed: int = Field(1000, description="their seed")
+    seed: int = Field(0, description="seeds training (with retrain), sampling and the filter")
+    localize: LocalizeConfig = Field(default_factory=LocalizeConfig, strict=False, description="the localization "
+                                     "of the test sequence")
 
     def data_spec(self) -> str:
         return f"synthetic:{self.scene}?layout_seed={self.layout_seed}"
 
     def configs(self) -> tuple[ModelConfig, TrainConfig, SampleConfig]:
         recipe = load_recipe(self.recipe)
-        return recipe.model, replace(recipe.train, seed=self.seed, **self.train_overrides), recipe.sample
+        return recipe.model, updated(recipe.train, seed=self.seed, **self.train_overrides), recipe.sample
 
     def cache_key(self) -> str:
         model, train, sample = self.configs()
-        blob = json.dumps({"data": self.data_spec(), "model": asdict(model), "train": asdict(train),
-                           "sample": asdict(sample)}, sort_keys=True)
+        blob = json.dumps({"data": self.data_spec(), "model": model.model_dump(), "train": train.model_dump(),
+                           "sample": sample.model_dump()}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
@@ -126,7 +134,7 @@ def _run_demo(out, outputs, cfg, device, retrain, progress, recorder_kwargs) -> 
     seq = scene.sequence(cfg.frames, seed=cfg.sequence_seed, kidnap_at=cfg.kidnap_at)
     samples = SampleSource(model, cfg.localize.n_samples, seed=cfg.seed,
                            importance_factor=cfg.localize.importance_factor)
-    lcfg = replace(cfg.localize, importance_factor=samples.importance_factor)  # the setting used, in the outputs
+    lcfg = updated(cfg.localize, importance_factor=samples.importance_factor)  # the setting used, in the outputs
     t1 = time.perf_counter()
     with make_recorder(outputs.tmp("--rrd"), recording_name="cvae-reloc demo", label=str(out / "demo.rrd"),
                        **(recorder_kwargs or {})) as rec:
@@ -134,7 +142,7 @@ def _run_demo(out, outputs, cfg, device, retrain, progress, recorder_kwargs) -> 
         result = localize(seq, samples, lcfg, recorder=rec, progress=progress)
         rec.wait_while_serving()
     localize_s = time.perf_counter() - t1
-    write_outputs(result, lcfg, outputs, extra_config={"demo": asdict(cfg), "checkpoint": str(ckpt)},
+    write_outputs(result, lcfg, outputs, extra_config={"demo": cfg.model_dump(), "checkpoint": str(ckpt)},
                   checkpoint=ckpt)
     summary = {
         "checkpoint": str(ckpt),

@@ -4,24 +4,32 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from typing import ClassVar
 
 import numpy as np
+from pydantic import ConfigDict, Field
 from tqdm import tqdm
 
+from reloc.config import RelocSettings, updated
 from reloc.localization.pipeline import LocalizeConfig, localize
 
 # name -> (proposal, injection). "none" still seeds from the CVAE at the first frame.
 PROPOSAL_SETUPS = {"cvae": ("cvae", "augmented"), "uniform": ("uniform", "augmented"), "none": ("cvae", "none")}
 
 
-@dataclass
-class KidnapConfig:
-    runs: int = 10
-    frames: int = 300
-    kidnap_at: int | None = None  # default: half-way
-    first_seed: int = 1000  # sequence seeds first_seed .. first_seed + runs - 1 (not those used for tuning)
-    localize: LocalizeConfig | None = None
+class KidnapConfig(RelocSettings):
+    """The kidnapped-robot experiment: how many runs of which length, kidnapped where, localized how."""
+
+    model_config = ConfigDict(frozen=False, validate_assignment=True)
+    settings_where: ClassVar[str] = "kidnap config"
+
+    runs: int = Field(10, description="kidnapped sequences, each run under every proposal setup")
+    frames: int = Field(300, description="frames per run")
+    kidnap_at: int | None = Field(None, description="the frame of the kidnapping (null: half-way)")
+    first_seed: int = Field(1000, description="sequence seeds first_seed .. first_seed + runs - 1 (not those used "
+                            "for tuning)")
+    localize: LocalizeConfig | None = Field(None, strict=False, description="the localization of every run (null: "
+                                            "the defaults)")
 
 
 def _median_or_none(values: list[float | None]) -> float | None:
@@ -77,7 +85,7 @@ def kidnap_experiment(scene, make_samples: Callable[[int], Callable], cfg: Kidna
         seq = scene.sequence(cfg.frames, seed=cfg.first_seed + r, kidnap_at=kidnap_at)
         samples = make_samples(r)
         for name, (proposal, injection) in setups.items():
-            lcfg = replace(base, proposal=proposal, filter=replace(base.filter, injection=injection),
+            lcfg = updated(base, proposal=proposal, filter=updated(base.filter, injection=injection),
                            seed=base.seed + r)
             m = localize(seq, samples, lcfg, progress=False).metrics
             m.pop("per_frame")
@@ -89,7 +97,7 @@ def kidnap_experiment(scene, make_samples: Callable[[int], Callable], cfg: Kidna
         "sequence_seeds": [cfg.first_seed + r for r in range(cfg.runs)],
         "proposals": {name: summarize_runs(ms) for name, ms in per_setup.items()},
         "per_run": per_setup,
-        "config": asdict(replace(cfg, localize=base, kidnap_at=kidnap_at)),  # filter and sampling settings
+        "config": updated(cfg, localize=base, kidnap_at=kidnap_at).model_dump(),  # filter and sampling settings
     }
 
 

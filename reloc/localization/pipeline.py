@@ -8,16 +8,20 @@ measurements.
 
 from __future__ import annotations
 
+import typing
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
+from pydantic import ConfigDict, Field
 from tqdm import tqdm
 
 from filter import FilterConfig, ParticleFilter, uniform_poses
 from filter.se3 import chordal_mean
+from reloc.config import RelocSettings, updated
 from reloc.errors import InputError
 from reloc.evaluation.trajectory import pose_errors, sequence_metrics, unseen_jump
 from reloc.outputs import provenance, write_json
@@ -27,49 +31,49 @@ from reloc_io import OutputSet
 from sequences.base import Frame, Sequence
 from sequences.tum import write_tum
 
-PROPOSALS = ("cvae", "uniform")
+Proposal = Literal["cvae", "uniform"]
+PROPOSALS = typing.get_args(Proposal)
 
 
-@dataclass
-class LocalizeConfig:
-    n_samples: int = 1000  # M: posterior samples drawn per frame (measurement and proposal)
-    # > 1: resample that many times the samples with the importance critic (reloc.inference.sampling);
-    # None: the checkpoint's own setting
-    importance_factor: int | None = None
-    proposal: str = "cvae"  # where seeds and re-injected particles come from: "cvae" | "uniform"
-    seed: int = 0  # seeds the filter, the uniform proposal and the posterior's latents
-    uniform_rotation: str = "yaw"  # uniform proposal: yaw about world z ("yaw") or any rotation ("full")
-    hold_frames: int = 20  # convergence / recovery: error under the thresholds for this many frames
+class LocalizeConfig(RelocSettings):
+    """A localization run: posterior sampling, the proposal, the metrics' thresholds, the filter."""
+
+    model_config = ConfigDict(frozen=False, validate_assignment=True)
+    settings_where: ClassVar[str] = "localize config"
+
+    n_samples: int = Field(1000, description="M: posterior samples drawn per frame (measurement and proposal)")
+    importance_factor: int | None = Field(None, description="> 1: resample that many times the samples with the "
+                                          "importance critic; null: the checkpoint's own setting")
+    proposal: Proposal = Field("cvae", description="where seeds and re-injected particles come from")
+    seed: int = Field(0, description="seeds the filter, the uniform proposal and the posterior's latents")
+    uniform_rotation: Literal["yaw", "full"] = Field("yaw", description="uniform proposal: yaw about world z, or "
+                                                     "any rotation")
+    hold_frames: int = Field(20, description="convergence / recovery: error under the thresholds for this many "
+                             "frames")
     # Kidnappings found in the data: where the ground truth moved, between two frames, this much more than the
     # odometry says (a jump the odometry did not see), the frame counts as a kidnapping for the recovery
     # metrics, as a flagged one does (real recordings carry no flag). Either threshold triggers; 0 turns it off.
     # Far above what a wheel or visual odometry drifts in one frame (cm, a degree or two).
-    kidnap_jump_m: float = 0.5
-    kidnap_jump_deg: float = 30.0
-    t_thresh_m: float = 0.3
-    r_thresh_deg: float = 20.0
-    filter: FilterConfig = field(default_factory=FilterConfig)
+    kidnap_jump_m: float = Field(0.5, ge=0, allow_inf_nan=False, description="a ground-truth jump this much "
+                                 "larger than the odometry's counts as a kidnapping, m (0: off)")
+    kidnap_jump_deg: float = Field(30.0, ge=0, allow_inf_nan=False, description="the same for rotation, degrees "
+                                   "(0: off)")
+    t_thresh_m: float = Field(0.3, description="translation error threshold of the metrics, m")
+    r_thresh_deg: float = Field(20.0, description="rotation error threshold of the metrics, degrees")
+    filter: FilterConfig = Field(default_factory=FilterConfig, strict=False, description="the particle filter")
     # Temper each frame's likelihood by the image's familiarity (a calibrated checkpoint's, reloc.inference.
     # confidence); False: every frame counts fully, as without a calibration.
-    use_confidence: bool = True
+    use_confidence: bool = Field(True, description="temper each frame's likelihood by the image's familiarity "
+                                 "(calibrated checkpoints)")
     # Fit the filter's kernel width and likelihood power to the model's measured error (a checkpoint calibrated
     # with held-out frames, reloc.inference.measurement_noise); False: the filter settings as given.
-    use_measurement_noise: bool = True
-
-    def __post_init__(self):
-        if self.proposal not in PROPOSALS:
-            raise InputError(f"proposal must be one of {PROPOSALS}, got {self.proposal!r}")
-        for name in ("kidnap_jump_m", "kidnap_jump_deg"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
-                raise InputError(f"--{name.replace('_', '-')}: expected a number >= 0 (0: off), got {value!r}")
-        if isinstance(self.filter, dict):
-            self.filter = FilterConfig(**self.filter)
+    use_measurement_noise: bool = Field(True, description="fit the filter's kernel and likelihood power to the "
+                                        "model's measured error (calibrated checkpoints)")
 
     def filter_config(self) -> FilterConfig:
         cfg = self.filter
         if self.proposal == "uniform":  # uniform samples are ambiguous by design: the gate is for posteriors
-            cfg = replace(cfg, injection_min_top_share=0.0)
+            cfg = updated(cfg, injection_min_top_share=0.0)
         return cfg
 
 
@@ -454,7 +458,7 @@ def write_outputs(result: LocalizeResult, cfg: LocalizeConfig, outputs: OutputSe
     temporary name in ``outputs`` (flags ``OUTPUT_FLAGS``; the caller commits them with the rest)."""
     if "--json" in outputs:
         write_json(outputs.tmp("--json"), result.metrics)
-        write_json(outputs.tmp("--json (config)"), {"localize": asdict(cfg), **(extra_config or {}),
+        write_json(outputs.tmp("--json (config)"), {"localize": cfg.model_dump(), **(extra_config or {}),
                                                     "provenance": provenance(checkpoint)})
     if "--tum" in outputs:
         ok = np.all(np.isfinite(result.T_est_N44), axis=(1, 2))

@@ -97,7 +97,6 @@ class PosePosterior(nn.Module):
 
     def __init__(self, cfg: ModelConfig, normalization: PoseNormalization):
         super().__init__()
-        cfg.validate()
         self.config = cfg
         self.normalization = normalization
         self.features = FeatureExtractor(cfg)

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 import yaml
 
-from reloc.config import ModelConfig, SampleConfig, TrainConfig, from_dict, to_dict
+from reloc.config import ModelConfig, SampleConfig, TrainConfig
 from reloc.errors import CheckpointError, RelocError
 from reloc.models import METHODS, build_model
 from reloc.models.base import PoseNormalization, PosePosterior
@@ -61,9 +61,9 @@ def save_checkpoint(path: str | Path, model: PosePosterior, train_cfg: TrainConf
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "method": model.method,
-        "model_config": to_dict(model.config),
-        "train_config": to_dict(train_cfg),
-        "sample_config": to_dict(sample_cfg or SampleConfig()),
+        "model_config": model.config.model_dump(),
+        "train_config": train_cfg.model_dump(),
+        "sample_config": (sample_cfg or SampleConfig()).model_dump(),
         "normalization": model.normalization.to_dict(),
         "inference_precision": inference_precision,
         "iteration": int(iteration),
@@ -125,7 +125,7 @@ RETIRED_AT = "9be9cc4"
 
 def without_retired(train_config, path: str | Path):
     if not isinstance(train_config, dict):
-        return train_config  # from_dict says what is wrong with it
+        return train_config  # model_validate says what is wrong with it
     kept = dict(train_config)
     for name, off in RETIRED_TRAIN_FIELDS.items():
         if name in kept and kept.pop(name) != off:
@@ -138,9 +138,9 @@ def without_retired(train_config, path: str | Path):
 
 def configs_from(ckpt: dict, path: str | Path) -> tuple[ModelConfig, TrainConfig, PoseNormalization]:
     try:
-        model_cfg = from_dict(ModelConfig, ckpt["model_config"], f"{path} [model_config]")
-        model_cfg.validate(f"{path} [model_config]")
-        train_cfg = from_dict(TrainConfig, without_retired(ckpt["train_config"], path), f"{path} [train_config]")
+        model_cfg = ModelConfig.model_validate(ckpt["model_config"], where=f"{path} [model_config]")
+        train_cfg = TrainConfig.model_validate(without_retired(ckpt["train_config"], path),
+                                               where=f"{path} [train_config]")
     except RelocError as exc:
         raise CheckpointError(f"incompatible config: {exc}") from exc
     return model_cfg, train_cfg, PoseNormalization.from_dict(ckpt["normalization"], f"{path} [normalization]")
@@ -149,8 +149,7 @@ def configs_from(ckpt: dict, path: str | Path) -> tuple[ModelConfig, TrainConfig
 def sample_config_from(ckpt: dict, path: str | Path) -> SampleConfig:
     """The checkpoint's sampling defaults (plain sampling where it stores none)."""
     try:
-        cfg = from_dict(SampleConfig, ckpt.get("sample_config") or {}, f"{path} [sample_config]")
-        cfg.validate(f"{path} [sample_config]")
+        cfg = SampleConfig.model_validate(ckpt.get("sample_config") or {}, where=f"{path} [sample_config]")
     except RelocError as exc:
         raise CheckpointError(f"incompatible config: {exc}") from exc
     return cfg

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,7 @@ import torch.distributed as dist
 import yaml
 from tqdm import tqdm
 
-from reloc.config import ModelConfig, SampleConfig, TrainConfig
+from reloc.config import ModelConfig, SampleConfig, TrainConfig, updated
 from reloc.data import is_synthetic, open_eval_data, open_scene, to_float
 from reloc.device import bf16_is_fast, resolve_device
 from reloc.errors import CheckpointError, InputError, TrainingDivergedError
@@ -393,10 +393,7 @@ def _checked_configs(model_cfg: ModelConfig | None, train_cfg: TrainConfig | Non
     train_cfg = train_cfg or TrainConfig()
     sample_cfg = sample_cfg or SampleConfig()
     if iters is not None:
-        train_cfg = replace(train_cfg, iters=iters)
-    model_cfg.validate()
-    train_cfg.validate()
-    sample_cfg.validate()
+        train_cfg = updated(train_cfg, iters=iters)
     if sample_cfg.importance_factor != 1 and not model_cfg.critic_depth:
         raise InputError("sample config [importance_factor]: importance resampling needs model.critic_depth > 0")
     return model_cfg, train_cfg, sample_cfg

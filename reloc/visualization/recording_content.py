@@ -33,12 +33,15 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from pydantic import Field
 
+from filter.settings import Settings
 from reloc.errors import RelocError
 from sequences.base import Intrinsics
 
@@ -113,35 +116,38 @@ class FrameLog:
 
 # One config for the whole recording: most fields are about what it shows, ``min_free_mb`` and
 # ``flush_timeout_s`` about how its file is guarded (reloc.visualization.recording_lifecycle reads those).
-@dataclass(frozen=True)
-class RecordingConfig:
-    jpeg_quality: int = 90  # camera images are stored as JPEG of this quality (0-100)
-    frustum_depth_m: float = 0.25  # distance of the drawn image plane from the camera centre
+class RecordingConfig(Settings):
+    """The Rerun recording: what it draws and how large, how often the heavy entities, how its file is guarded."""
+
+    settings_error: ClassVar[type[Exception]] = RecordingError
+    settings_where: ClassVar[str] = "recording config"
+
+    jpeg_quality: int = Field(90, ge=0, le=100, description="camera images are stored as JPEG of this quality")
+    frustum_depth_m: float = Field(0.25, description="distance of the drawn image plane from the camera centre, m")
     # Point and line sizes in screen pixels (rerun "UI points"): visible at any zoom and scene size.
-    sample_radius_px: float = 2.5  # radius of a CVAE sample point
-    particle_radius_px: float = 1.5  # radius of a particle point
-    line_radius_px: float = 1.25  # half-width of trajectory lines and hypothesis arrows
-    max_hypotheses: int = 5  # orientation triads drawn for the highest-weight hypotheses
-    hypothesis_axis_m: float = 0.3  # triad arm length of the best hypothesis (others scale with weight)
-    max_texture_px: int = 2048  # a larger scene texture is downsampled to this longest side
-    axes_length_m: float = 1.0  # world axes drawn at the origin
-    ceiling_alpha: int = 255  # opacity (0-255) of the textured scene plane
+    sample_radius_px: float = Field(2.5, description="radius of a CVAE sample point, screen pixels")
+    particle_radius_px: float = Field(1.5, description="radius of a particle point, screen pixels")
+    line_radius_px: float = Field(1.25, description="half-width of trajectory lines and hypothesis arrows, screen "
+                                  "pixels")
+    max_hypotheses: int = Field(5, description="orientation triads drawn for the highest-weight hypotheses")
+    hypothesis_axis_m: float = Field(0.3, description="triad arm length of the best hypothesis (others scale with "
+                                     "weight), m")
+    max_texture_px: int = Field(2048, description="a larger scene texture is downsampled to this longest side")
+    axes_length_m: float = Field(1.0, description="world axes drawn at the origin, m")
+    ceiling_alpha: int = Field(255, ge=0, le=255, description="opacity of the textured scene plane")
     # The file sink writes in rerun's own thread, which on a full disk either stops (the file truncated) or
     # blocks for ever. So the recorder watches the space left itself (free space, and the file-size limit of
     # ulimit -f) before every frame, and stops with an error while more than this margin is left: at least
     # min_free_mb, and 8 frames' worth of the largest frame so far.
-    min_free_mb: float = 8.0
-    flush_timeout_s: float = 60.0  # close(): the longest wait for the writer; past it the writer is wedged
+    min_free_mb: float = Field(8.0, description="stop with an error while less than this much space is left, MB")
+    flush_timeout_s: float = Field(60.0, description="close(): the longest wait for the writer; past it the writer "
+                                   "is wedged, s")
     # Log the heavy entities (image, samples, particles, hypotheses) every this many frames (1: every frame),
     # and at every frame with an event. For long runs or slow disks: ``--record-every``.
-    heavy_every: int = 1
-    track_block_frames: int = 128  # trajectory points per closed block (see the module doc)
-
-    def __post_init__(self) -> None:
-        for name in ("heavy_every", "track_block_frames"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise RecordingError(f"recording config [{name}]: expected a positive integer, got {value!r}")
+    heavy_every: int = Field(1, ge=1, description="log image, samples, particles and hypotheses every this many "
+                             "frames (and at events)")
+    track_block_frames: int = Field(128, ge=1, description="trajectory points per closed block (see the module "
+                                    "doc)")
 
 
 # --- blueprint ---------------------------------------------------------------------------------------------

@@ -17,10 +17,10 @@ def test_overrides_apply_on_top_of_the_defaults_including_the_motion_model(tmp_p
 
 
 @pytest.mark.parametrize("text, match", [
-    ("outlier: 0.2\n", r"f\.yaml: filter: unknown key\(s\) outlier"),
+    ("outlier: 0.2\n", r"f\.yaml: FilterConfig: unknown key\(s\) outlier; expected some of n_particles"),
     ("outlier_weight: 2.0\n", r"f\.yaml: FilterConfig\.outlier_weight: expected a number in \(0, 1\)"),
-    ("outlier_weight: high\n", r"f\.yaml: filter \[outlier_weight\]: expected float"),
-    ("motion:\n  alpha9: 1\n", r"f\.yaml: filter\.motion: unknown key\(s\) alpha9"),
+    ("outlier_weight: high\n", r"f\.yaml: FilterConfig\.outlier_weight: expected a number in \(0, 1\), got 'high'"),
+    ("motion:\n  alpha9: 1\n", r"f\.yaml: FilterConfig\.motion: unknown key\(s\) alpha9"),
     ("[1, 2\n", r"f\.yaml: not valid YAML"),
 ])
 def test_bad_files_name_the_file_and_the_field(tmp_path, text, match):

@@ -243,4 +243,4 @@ def test_world_plus_camera_translation_head():
     R, t = model.eval().sample(torch.rand(2, 3, 16, 16), 4, generator=torch.Generator().manual_seed(0))
     assert R.shape == (2, 4, 3, 3) and t.shape == (2, 4, 3)
     with pytest.raises(InputError, match="translation_head"):
-        ModelConfig(translation_head="camera").validate()
+        ModelConfig(translation_head="camera")

@@ -81,12 +81,12 @@ def test_importance_factor_is_checked():
     with pytest.raises(InputError, match="whole number"):
         sample(tiny_model(critic_depth=1).eval(), torch.rand(1, 3, 16, 16), 5, importance_factor=0)
     with pytest.raises(InputError, match="critic_depth"):
-        ModelConfig(critic_depth=-1).validate()
+        ModelConfig(critic_depth=-1)
     with pytest.raises(InputError, match="critic_negatives"):
-        TrainConfig(critic_negatives=0).validate()
+        TrainConfig(critic_negatives=0)
     for field, bad in (("critic_iters", -1), ("critic_lr", 0.0), ("critic_pool", -1)):
         with pytest.raises(InputError, match=rf"\[{field}\]"):
-            TrainConfig(**{field: bad}).validate()
+            TrainConfig(**{field: bad})
 
 
 def test_the_critic_stage_decays_its_own_learning_rate():

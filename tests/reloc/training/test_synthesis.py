@@ -1,6 +1,5 @@
 """View synthesis: the warps against exact renders, their conventions, the z-buffer, the config and the stream."""
 
-import dataclasses
 
 import cv2
 import numpy as np
@@ -9,7 +8,7 @@ import torch
 import yaml
 from scipy.spatial.transform import Rotation
 
-from reloc.config import ModelConfig, SampleConfig, SynthesisConfig, TrainConfig, load_yaml, to_dict
+from reloc.config import ModelConfig, SampleConfig, SynthesisConfig, TrainConfig, load_yaml, updated
 from reloc.data import resize_shortest
 from reloc.errors import InputError
 from reloc.models.base import PoseNormalization
@@ -228,7 +227,7 @@ def test_config_round_trip_yaml_checkpoint_and_old_checkpoints(tmp_path):
     path.write_text(yaml.safe_dump({"train": {"synthesis": {"mode": "depth", "fraction": 0.25, "sigma_deg": 5}}}))
     _, train_cfg, _ = load_yaml(path, ModelConfig(), TrainConfig(), SampleConfig())
     assert train_cfg.synthesis == SynthesisConfig(mode="depth", fraction=0.25, sigma_deg=5.0)
-    ckpt = {"model_config": to_dict(ModelConfig()), "train_config": to_dict(train_cfg),
+    ckpt = {"model_config": ModelConfig().model_dump(), "train_config": train_cfg.model_dump(),
             "normalization": PoseNormalization((0.0, 0.0, 0.0), 1.0).to_dict()}
     assert ckpt["train_config"]["synthesis"]["mode"] == "depth"
     assert configs_from(ckpt, "x.pt")[1] == train_cfg
@@ -247,7 +246,7 @@ def test_config_round_trip_yaml_checkpoint_and_old_checkpoints(tmp_path):
 ])
 def test_bad_synthesis_fields_are_refused(fields, message):
     with pytest.raises(InputError, match=message):
-        TrainConfig(synthesis=SynthesisConfig(**fields)).validate()
+        TrainConfig(synthesis=SynthesisConfig(**fields))
 
 
 # ---- the training stream ------------------------------------------------------------------------------------
@@ -311,18 +310,19 @@ def test_training_with_depth_synthesis_stores_it_and_resumes_exactly(tmp_path):
     cfg = TrainConfig(iters=6, batch_size=4, latent_samples=4, val_every=0, ckpt_every=3, log_every=1,
                       schedule_reference_iters=1, synthesis=SynthesisConfig(mode="depth", fraction=1.0, min_valid=0.0))
     whole = train([spec], tmp_path / "whole.pt", TINY, cfg, device="cpu")
-    train([spec], tmp_path / "split.pt", TINY, dataclasses.replace(cfg, iters=3), device="cpu")
+    train([spec], tmp_path / "split.pt", TINY, updated(cfg, iters=3), device="cpu")
     resumed = train([spec], tmp_path / "split.pt", iters=6, resume=True, device="cpu")
     assert [r["loss"] for r in resumed.history["loss"]] == [r["loss"] for r in whole.history["loss"]]
     stored = read_checkpoint(tmp_path / "whole.pt")["train_config"]["synthesis"]
-    assert stored == to_dict(cfg.synthesis) and stored["mode"] == "depth"
+    assert stored == cfg.synthesis.model_dump() and stored["mode"] == "depth"
     assert yaml.safe_load(yaml_path(tmp_path / "whole.pt").read_text())["train_config"]["synthesis"]["mode"] == "depth"
 
 
 def test_an_unquoted_yaml_off_is_explained(tmp_path):
     path = tmp_path / "off.yaml"
     path.write_text("train:\n  synthesis:\n    mode: off\n")  # YAML 1.1 reads this as false
-    with pytest.raises(InputError, match=r"\[mode\]: expected text, got False .*quote it"):
+    expected = r"train \[synthesis\.mode\]: expected one of off, rotation, depth, got False .*quote it"
+    with pytest.raises(InputError, match=expected):
         load_yaml(path, ModelConfig(), TrainConfig(), SampleConfig())
     path.write_text('train:\n  synthesis:\n    mode: "off"\n')
     assert load_yaml(path, ModelConfig(), TrainConfig(), SampleConfig())[1].synthesis.mode == "off"

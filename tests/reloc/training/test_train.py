@@ -1,13 +1,12 @@
 """Training: the beta schedule, augmentation, exact resume, data sources, and a run that learns the modes."""
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 import torch
 
-from reloc.config import AugmentConfig, ModelConfig, TrainConfig
+from reloc.config import AugmentConfig, ModelConfig, TrainConfig, updated
 from reloc.data import open_eval_data, open_scene
 from reloc.errors import CheckpointError, InputError
 from reloc.evaluation.evaluate import evaluate
@@ -41,7 +40,7 @@ def test_lr_schedules():
     lrs = [cos.lr_at(s) for s in range(10, 1001, 10)]
     assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
     with pytest.raises(InputError, match="lr_schedule"):
-        TrainConfig(lr_schedule="step").validate()
+        TrainConfig(lr_schedule="step")
 
 
 def test_augment_is_seeded_bounded_and_changes_images():
@@ -55,7 +54,7 @@ def test_augment_is_seeded_bounded_and_changes_images():
     off = AugmentConfig(brightness=0, contrast=0, saturation=0, color_gain=0, blur_prob=0)
     assert torch.allclose(augment(x, off, torch.Generator()), x)
     flat = torch.full((2, 3, 16, 16), 0.5)  # blur alone keeps a flat image flat
-    blur_only = dataclasses.replace(off, blur_prob=1.0)
+    blur_only = updated(off, blur_prob=1.0)
     assert torch.allclose(augment(flat, blur_only, torch.Generator().manual_seed(0)), flat, atol=1e-6)
 
 
@@ -115,7 +114,7 @@ def test_view_mix_draws_more_ambiguous_views():
     with pytest.raises(InputError, match="no landmarks"):
         SceneStream(open_scene("synthetic:colors"), TINY, 4, rng=np.random.default_rng(0), ambiguous_fraction=0.5)
     with pytest.raises(InputError, match="fraction in"):
-        TrainConfig(ambiguous_fraction=1.0).validate()
+        TrainConfig(ambiguous_fraction=1.0)
 
 
 def tiny_train_cfg(**kw):
