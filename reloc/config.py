@@ -6,8 +6,8 @@ expect; a user's YAML (``--config``) overrides a recipe field by field: ``{model
 sample: {...}}`` with the field names below. Every field that departs from the paper says why in its comment.
 
 Each setting is declared once, as a field of a pydantic model (filter.settings says how): type, default, range,
-allowed values and a one-line description. Out-of-range values are one-line InputErrors naming the file and the
-field.
+allowed values and a one-line description; ``reloc config --example`` prints them all as an annotated YAML file
+(docs/settings.example.yaml). Out-of-range values are one-line InputErrors naming the file and the field.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import ClassVar, Literal
 import yaml
 from pydantic import Field, model_validator
 
-from filter.settings import Fraction, Settings, overlay, relation_error, updated
+from filter.settings import Fraction, Settings, expected_words, nested_settings, overlay, relation_error, updated
 from reloc.errors import InputError
 
 Precision = Literal["fp32", "bf16", "auto"]
@@ -343,3 +343,26 @@ def load_filter_yaml(path: str | Path, base=None):
     except FilterError as exc:  # a file the user gave: an input error, naming the file and the field
         raise InputError(str(exc)) from None
 
+
+def _yaml_value(value) -> str:
+    text = yaml.safe_dump(value, default_flow_style=True, width=math.inf).strip()
+    return text.removesuffix("...").strip()
+
+
+def example_yaml(cls: type[Settings], *, indent: int = 0, skip: tuple[str, ...] = ()) -> list[str]:
+    """The fields of ``cls`` at their defaults as YAML lines: each one's description as a comment above it, what it
+    takes (type, range, choices) as a comment after it; nested configs as nested mappings."""
+    pad = " " * indent
+    lines = []
+    for name, info in cls.model_fields.items():
+        if name in skip:
+            continue
+        lines.append(f"{pad}# {info.description}")
+        nested = nested_settings(info)
+        default = info.get_default(call_default_factory=True)
+        if nested is not None and default is not None:
+            lines.append(f"{pad}{name}:")
+            lines += example_yaml(nested, indent=indent + 2)
+        else:
+            lines.append(f"{pad}{name}: {_yaml_value(default)}  # {expected_words(info)}")
+    return lines

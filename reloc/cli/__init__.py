@@ -22,7 +22,8 @@ KNOWN_ERRORS = (SequenceError, OutputError, RelocError, FilterError)
 DESCRIPTION = ("cvae-reloc: probabilistic visual relocalization among repetitive structure (a CVAE pose "
                "posterior and a particle filter). `reloc COMMAND --help` for each command.")
 # Order is the order shown in `reloc --help`.
-COMMANDS = ["scene", "info", "train", "calibrate", "evaluate", "sample", "localize", "kidnap", "demo", "export"]
+COMMANDS = ["scene", "info", "train", "calibrate", "evaluate", "sample", "localize", "kidnap", "demo", "export",
+            "config"]
 
 
 class ArgumentParser(argparse.ArgumentParser):
