@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from filter import FilterConfig, ParticleFilter, se3_exp
-from filter.settings import default_of
+from reloc_io.settings import default_of
 
 
 def _pose(x, y, yaw, z=1.5):

@@ -20,11 +20,11 @@ import time
 import torch
 
 from filter import FilterConfig
-from filter.settings import updated
 from reloc.localization.kidnap import KidnapConfig, kidnap_experiment
 from reloc.localization.pipeline import LocalizeConfig
 from reloc.localization.sources import open_sample_source, scene_overrides_of
 from reloc.outputs import write_json
+from reloc_io.settings import updated
 from sequences.synthetic import make_scene
 
 

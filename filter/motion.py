@@ -22,10 +22,11 @@ from typing import ClassVar
 import numpy as np
 from pydantic import ConfigDict, Field
 
+from reloc_io.settings import Settings
+
 from .errors import FilterError
 from .kernels import predict_poses, tangent_noise
 from .se3 import rotation_angle, se3_exp_rows
-from .settings import Settings
 
 
 class MotionNoise(Settings):

@@ -50,6 +50,8 @@ from typing import ClassVar
 import numpy as np
 from pydantic import ConfigDict, Field
 
+from reloc_io.settings import Settings
+
 from .errors import FilterError
 from .estimate import Hypothesis, cluster_hypotheses
 from .evidence import PlaceTrack, belief_support, top_mode
@@ -59,7 +61,6 @@ from .motion import MotionNoise, predict
 from .proposal import draw_from_samples
 from .resample import ResampleBackend, ResampleMethod, resample_indexes
 from .se3 import make_T, rotation_angle
-from .settings import Settings
 
 InjectionMode = typing.Literal["augmented", "constant", "none"]
 INJECTION_MODES = typing.get_args(InjectionMode)

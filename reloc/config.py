@@ -5,7 +5,7 @@ Defaults in code are the paper's values (Zangeneh et al., IROS 2024, Sec. IV). A
 expect; a user's YAML (``--config``) overrides a recipe field by field: ``{model: {...}, train: {...},
 sample: {...}}`` with the field names below. Every field that departs from the paper says why in its comment.
 
-Each setting is declared once, as a field of a pydantic model (filter.settings says how): type, default, range,
+Each setting is declared once, as a field of a pydantic model (reloc_io.settings says how): type, default, range,
 allowed values and a one-line description; ``reloc config --example`` prints them all as an annotated YAML file
 (docs/settings.example.yaml). Out-of-range values are one-line InputErrors naming the file and the field.
 """
@@ -21,8 +21,8 @@ from typing import ClassVar, Literal
 import yaml
 from pydantic import Field, model_validator
 
-from filter.settings import Fraction, Settings, expected_words, nested_settings, overlay, relation_error, updated
 from reloc.errors import InputError
+from reloc_io.settings import Fraction, Settings, expected_words, nested_settings, overlay, relation_error, updated
 
 Precision = Literal["fp32", "bf16", "auto"]
 PRECISIONS = typing.get_args(Precision)  # inference precision of the backbone, see reloc.inference.sampling

@@ -1,10 +1,11 @@
-"""The output policy of every command, at the bottom of the import graph: it imports no other package of the
-project (the standard library only), so every layer (``sequences/``, ``reloc/``, the CLI, the benchmarks) may
-use it.
+"""The output policy and the settings mechanism of every command, at the bottom of the import graph: it imports no
+other package of the project (the standard library, and pydantic for the settings), so every layer (``filter/``,
+``sequences/``, ``reloc/``, the CLI, the benchmarks) may use it.
 
 ``reloc_io.atomic``: outputs checked before any work (nothing that exists is replaced unasked; an output is never
 an input of its run), written under temporary names and renamed into place together. ``reloc_io.errors``:
-``OutputError`` and ``OutputExistsError``.
+``OutputError`` and ``OutputExistsError``. ``reloc_io.settings``: how a setting is declared (one pydantic field
+with its type, range, choices and description), validated, loaded and reported.
 """
 
 from .atomic import (

@@ -1,6 +1,7 @@
 """The package layout's rules, read from the source: no import circles, nothing below the CLI imports it,
-filter/ and sequences/ stay below reloc/, and reloc_io/ (the output policy) is the bottom: it imports no other
-package of the project, only the standard library, and no module outside it defines the policy's helpers."""
+filter/ and sequences/ stay below reloc/ (filter/ uses only reloc_io's settings mechanism besides itself), and
+reloc_io/ (the output policy and the settings mechanism) is the bottom: it imports no other package of the project,
+only the standard library and pydantic, and no module outside it defines the policy's helpers."""
 
 from __future__ import annotations
 
@@ -97,7 +98,8 @@ def test_layers(rule):
         for dep in deps:
             if rule == "cli" and not name.startswith("reloc.cli") and dep.startswith("reloc.cli"):
                 bad.append((name, dep))
-            if rule == "filter" and name.startswith("filter") and not dep.startswith(("filter", "sequences.geometry")):
+            if rule == "filter" and name.startswith("filter") and not dep.startswith(
+                    ("filter", "sequences.geometry", "reloc_io.settings")):
                 bad.append((name, dep))
             if rule == "sequences" and name.startswith("sequences") and not dep.startswith(("sequences", "reloc_io")):
                 bad.append((name, dep))
@@ -110,10 +112,12 @@ def in_package(module: str, package: str) -> bool:
     return module == package or module.startswith(package + ".")
 
 
-def test_reloc_io_imports_only_the_standard_library():
-    """The bottom of the graph: whatever it imports is there for every layer above, and costs nothing to load."""
+def test_reloc_io_imports_only_the_standard_library_and_pydantic():
+    """The bottom of the graph: whatever it imports is there for every layer above, and costs little to load (the
+    settings mechanism is pydantic; nothing else outside the standard library)."""
+    allowed = set(sys.stdlib_module_names) | {"pydantic", "pydantic_core", "annotated_types"}
     bad = {(module_name(path), m) for path in (ROOT / "reloc_io").rglob("*.py") for m in all_imports_of(path)
-           if not in_package(m, "reloc_io") and m.split(".")[0] not in sys.stdlib_module_names}
+           if not in_package(m, "reloc_io") and m.split(".")[0] not in allowed}
     assert not bad
 
 

@@ -1,4 +1,4 @@
-"""Every setting is declared once (filter.settings): the example settings file is generated from the declarations
+"""Every setting is declared once (reloc_io.settings): the example settings file is generated from the declarations
 and cannot go stale, it loads with the loaders that read each of its sections, and a bad value is one line of the
 config's own error type naming the config, the field path, what was expected and what came."""
 
@@ -10,7 +10,6 @@ import pytest
 import yaml
 
 from filter import FilterConfig, FilterError, MotionNoise
-from filter.settings import Settings, default_of, nested_settings, updated
 from reloc.cli import main
 from reloc.cli.config import example_text, sections
 from reloc.config import (
@@ -25,6 +24,7 @@ from reloc.config import (
 from reloc.errors import InputError
 from reloc.localization.pipeline import LocalizeConfig
 from reloc.visualization.recording_content import RecordingConfig, RecordingError
+from reloc_io.settings import Settings, default_of, nested_settings, updated
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "docs" / "settings.example.yaml"

@@ -13,10 +13,10 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from filter.settings import default_of
 from reloc.cli.args import positive_int
 from reloc.visualization.recording_content import RecordingConfig
 from reloc.visualization.recording_lifecycle import DEFAULT_CONNECT_URL, NullRecorder, Recorder, make_recorder
+from reloc_io.settings import default_of
 
 
 def add_rerun_args(parser: argparse.ArgumentParser) -> None:

@@ -30,8 +30,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from filter.settings import updated
 from reloc.errors import InputError
+from reloc_io.settings import updated
 
 _TRANS_GRID_M = np.geomspace(0.01, 2.0, 48)
 _ROT_GRID_DEG = np.geomspace(0.5, 45.0, 40)

@@ -41,8 +41,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 from pydantic import Field
 
-from filter.settings import Settings
 from reloc.errors import RelocError
+from reloc_io.settings import Settings
 from sequences.base import Intrinsics
 
 # Scalar fields of FrameLog, each plotted as plots/<name>.

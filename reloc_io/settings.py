@@ -15,8 +15,8 @@ expected a number in (0, 1), got 1.5`` or ``cfg.yaml: train [val_gamma]: expecte
 Changes: ``updated(cfg, field=value, ...)`` is ``dataclasses.replace`` with validation (pydantic's
 ``model_copy`` does not validate); a mapping given for a nested config changes only the fields it names.
 
-This module lives in filter/ because filter/ is the lowest package that has settings (the layout's rules let
-reloc import filter, never the other way round); it imports nothing of the project.
+This module lives in reloc_io/, the bottom of the import graph, so that every layer declares its settings the same
+way; it imports nothing of the project (pydantic only).
 """
 
 from __future__ import annotations
