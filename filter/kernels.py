@@ -7,22 +7,61 @@ One compiled pass over the particles does the same arithmetic in a few tens of m
 offers these fused loops; the numpy formulations they replace stay in the package (``se3.se3_exp_rows``,
 ``estimate.rotation_groups_numpy``, ...) and the tests check every kernel against them.
 
-All kernels are ``cache=True`` (compiled once per machine, about 3.5 s in all, then loaded from ``__pycache__``
-in about 0.5 s) and ``nogil``.
+All kernels are cached (compiled once per machine, then loaded by every later process) and ``nogil``. The cache
+goes where numba puts it: ``NUMBA_CACHE_DIR`` when set, else ``__pycache__`` beside this file, else the user's
+cache folder (``~/.cache/numba``); where none of them is writable (a package installed read-only for a user
+without a writable home, as in some containers) to ``FALLBACK_CACHE_DIR`` in the system's temporary folder,
+and only where that fails too are the kernels compiled in every process (``CACHED`` says which; ``cache_dir()``
+says where).
 They take and return float64 / int64 arrays and do no I/O.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import tempfile
+from collections.abc import Callable
 
+import numba
 import numpy as np
 from numba import njit
+
+FALLBACK_CACHE_DIR = os.path.join(tempfile.gettempdir(), f"numba-cache-{getattr(os, 'getuid', lambda: 0)()}")
+
+
+def _cache_probe():  # pragma: no cover - never called: numba locates this module's cache by it
+    pass
+
+
+def _cache_locatable() -> bool:
+    """Whether numba finds a writable folder for this module's cache, in its own order (NUMBA_CACHE_DIR, then
+    ``__pycache__`` beside this file, then the user's cache folder)."""
+    from numba.core.caching import FunctionCache
+
+    try:
+        FunctionCache(_cache_probe)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return False
+    return True
+
+
+def choose_cache(locatable: Callable[[], bool], use_dir: Callable[[str], None], fallback: str) -> bool:
+    """Whether the kernels can be cached: where numba finds no writable folder of its own, ``use_dir(fallback)``
+    points it at ``fallback`` first."""
+    if locatable():
+        return True
+    use_dir(fallback)
+    return locatable()
+
+
+_configured_cache_dir = numba.config.CACHE_DIR
+CACHED = choose_cache(_cache_locatable, lambda d: setattr(numba.config, "CACHE_DIR", d), FALLBACK_CACHE_DIR)
 
 _SMALL_ANGLE = 1e-4  # same switch to Taylor series as se3._exp_coeffs
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=CACHED, nogil=True)
 def predict_poses(R_N33, t_N3, R_inc_33, t_inc_3, xi_6N, R_out_N33, t_out_N3):  # pragma: no cover - compiled
     """T_i @ T_inc @ exp(xi_i) for every particle (xi_i = column i of xi_6N, [rho, phi]); writes the outputs.
 
@@ -67,7 +106,7 @@ def predict_poses(R_N33, t_N3, R_inc_33, t_inc_3, xi_6N, R_out_N33, t_out_N3):  
             R_out_N33[i, a, 2] = q0 * e02 + q1 * e12 + q2 * e22
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=CACHED, nogil=True)
 def rotation_errors(R_M33):  # pragma: no cover - compiled
     """(max |R^T R - I| entry, det R) of every matrix, from the six distinct column dot products."""
     M = R_M33.shape[0]
@@ -87,7 +126,7 @@ def rotation_errors(R_M33):  # pragma: no cover - compiled
     return err, det
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=CACHED, nogil=True)
 def rotation_groups(R_N33, w_N, min_trace, max_groups):  # pragma: no cover - compiled
     """Leader clustering (see estimate.rotation_groups_numpy): group index of every particle."""
     N = R_N33.shape[0]
@@ -119,7 +158,7 @@ def rotation_groups(R_N33, w_N, min_trace, max_groups):  # pragma: no cover - co
     return group
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=CACHED, nogil=True)
 def cluster_moments(label_N, w_N, t_N3, R_N33, K):  # pragma: no cover - compiled
     """Per label k < K (-1: none): weight, count, weighted mean t, covariance of t, weighted mean of R.
 
@@ -168,7 +207,7 @@ def cluster_moments(label_N, w_N, t_N3, R_N33, K):  # pragma: no cover - compile
     return W, count, mu, cov, M
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=CACHED, nogil=True)
 def kde_features(R_N33, t_N3, centre_3, h, s, query, out_F, row0):  # pragma: no cover - compiled
     """Rows row0.. of the float32 (n, 14) KDE features (measurement.py): [t/h, vec(R)/(sqrt 2 s), a, 1] for
     queries, [t/h, vec(R)/(sqrt 2 s), 1, b] for samples; a = b = -|t/h|^2 / 2 - 3 / (4 s^2); t about centre_3."""
@@ -189,7 +228,7 @@ def kde_features(R_N33, t_N3, centre_3, h, s, query, out_F, row0):  # pragma: no
         out_F[r, col_1] = 1.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=CACHED, nogil=True)
 def _find(parent, a):  # pragma: no cover - compiled
     while parent[a] != a:
         parent[a] = parent[parent[a]]  # path halving
@@ -197,7 +236,7 @@ def _find(parent, a):  # pragma: no cover - compiled
     return a
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=CACHED, nogil=True)
 def grid_components(t_N3, cell_m, w_N, min_cell_weight, group_N, half_neighbours_K3, max_cells):
     # pragma: no cover - compiled
     """Dense-grid version of estimate.translation_components (same labels: the root of a component is its
@@ -260,7 +299,7 @@ def grid_components(t_N3, cell_m, w_N, min_cell_weight, group_N, half_neighbours
     return True, label
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=CACHED, nogil=True)
 def rows_within_reach(Q_N14, box_lo_3, box_hi_3, max_d2):  # pragma: no cover - compiled
     """Rows of the KDE query features whose translation part (columns 0-2) lies within sqrt(max_d2) of the
     box [box_lo_3, box_hi_3]: (their indexes, a contiguous copy of them). One pass instead of a dozen numpy
@@ -283,7 +322,7 @@ def rows_within_reach(Q_N14, box_lo_3, box_hi_3, max_d2):  # pragma: no cover - 
     return idx[:n], out
 
 
-@njit(cache=True)
+@njit(cache=CACHED)
 def tangent_noise(rng, n, sigma_trans, sigma_rot):  # pragma: no cover - compiled
     """(6, n) standard normals from the numpy Generator ``rng``, drawn in numpy's order (row by row: the same
     numbers as ``rng.standard_normal((6, n))``, and ``rng`` advances the same way), rows 0-2 scaled by
@@ -295,3 +334,11 @@ def tangent_noise(rng, n, sigma_trans, sigma_rot):  # pragma: no cover - compile
         for i in range(n):
             out[a, i] = rng.standard_normal() * s
     return out
+
+
+numba.config.CACHE_DIR = _configured_cache_dir  # each kernel's cache holds its folder already; others keep theirs
+
+
+def cache_dir() -> str | None:
+    """The folder the kernels are cached in (None: not cached, compiled in every process)."""
+    return predict_poses.stats.cache_path if CACHED else None
