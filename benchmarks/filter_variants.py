@@ -88,7 +88,8 @@ def main() -> int:
     t0 = time.perf_counter()
     for r, (label, make) in enumerate(sequences):
         seq = make()
-        samples, model = open_sample_source(args.checkpoint, n=args.samples, seed=r, device="cpu", model=model)
+        samples, model = open_sample_source(args.checkpoint, n=args.samples, seed=r, device="cpu", model=model,
+                                            cache=True)  # every variant replays the same frames
         for name, overrides in variants.items():
             m = localize(seq, samples, replace(configs(overrides, args.samples), seed=r), progress=False).metrics
             per_frame = m.pop("per_frame")

@@ -46,7 +46,8 @@ def main() -> None:
 
     def make_samples(r):
         if r not in cache:
-            cache[r] = open_sample_source(args.checkpoint, n=1000, seed=r, device="cpu", model=model)[0]
+            cache[r] = open_sample_source(args.checkpoint, n=1000, seed=r, device="cpu", model=model,
+                                          cache=True)[0]  # every variant replays the same frames
         return cache[r]
 
     out = {}

@@ -87,7 +87,7 @@ def run(args) -> int:
     def make_samples(r: int):
         return open_sample_source(args.checkpoint, n=args.samples, seed=args.seed + r, device=args.device,
                                   precision=args.precision, model=model,
-                                  importance_factor=lcfg.importance_factor)[0]
+                                  importance_factor=lcfg.importance_factor, cache=True)[0]  # replayed per setup
 
     result = kidnap_experiment(scene, make_samples, cfg, progress=not args.no_progress)
     result["checkpoint"] = args.checkpoint

@@ -22,6 +22,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         add_sampling_args,
         nonnegative_float,
         particle_count,
+        positive_float,
         positive_int,
         seed,
     )
@@ -63,6 +64,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    "(real recordings carry no kidnap flag; 0: off)")
     p.add_argument("--kidnap-jump-deg", type=nonnegative_float, default=30.0, metavar="DEG",
                    help="the same for rotation (either triggers)")
+    p.add_argument("--realtime", action="store_true",
+                   help="play the sequence at its own timestamps, as a robot's camera delivers it: the filter takes "
+                        "the newest frame; frames that arrive while it is busy are dropped (counted; their odometry "
+                        "is composed into the next frame's, never lost; no estimate of theirs is written); reports "
+                        "frames processed and dropped, latency percentiles and the real-time factor")
+    p.add_argument("--realtime-speed", type=positive_float, default=1.0, metavar="S",
+                   help="with --realtime: play S times as fast as recorded (default 1)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     add_sampling_args(p)
     add_overwrite_arg(p)
@@ -81,6 +89,8 @@ def run(args) -> int:
     check_filter_resources(args, fcfg, checkpoint_samples=args.checkpoint != "oracle")
     if (args.bag_with_input or args.bag_name) and args.bag is None:
         raise InputError("--bag-with-input and --bag-name go with --bag OUT.mcap")
+    if args.realtime_speed != 1.0 and not args.realtime:
+        raise InputError("--realtime-speed goes with --realtime")
     if args.bag_with_input and not _is_mcap_spec(args.sequence):
         raise InputError(f"--bag-with-input: --sequence {args.sequence} is not an MCAP bag (nothing to copy)")
     outputs = output_set(args, {"--rrd": args.rrd, "--json": args.json, "--json (config)": config_path_of(args.json),
@@ -119,14 +129,16 @@ def _bag_writer(args, outputs, seq):
 def _run(args, fcfg, outputs) -> dict:
     from reloc.cli.args import check_filter_resources
     from reloc.cli.recording_args import recording_config_from_args
-    from reloc.localization.pipeline import LocalizeConfig, localize, log_scene, write_outputs
+    from reloc.localization.pipeline import DiscardedRows, LocalizeConfig, localize, log_scene, write_outputs
     from reloc.localization.sources import open_localize_sequence, open_sample_source
+    from reloc.outputs import JsonRows
     from reloc.visualization.recording_lifecycle import make_recorder
 
     seq = open_localize_sequence(args.sequence)
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, seed=args.seed,
                          importance_factor=args.importance_factor, filter=fcfg, kidnap_jump_m=args.kidnap_jump_m,
-                         kidnap_jump_deg=args.kidnap_jump_deg)
+                         kidnap_jump_deg=args.kidnap_jump_deg, realtime=args.realtime,
+                         realtime_speed=args.realtime_speed)
     samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
                                     precision=args.precision, importance_factor=cfg.importance_factor)
     cfg.importance_factor = getattr(samples, "importance_factor", 1)  # the setting used, in the outputs
@@ -137,8 +149,11 @@ def _run(args, fcfg, outputs) -> dict:
                              config=recording_config_from_args(args))
     with recorder, _bag_writer(args, outputs, seq) as bag:
         log_scene(recorder, seq)
+        # The per-frame rows go to disk as they come (copied into the JSON at the end), or nowhere without --json:
+        # a run of any length holds only compact arrays in memory.
+        rows = (lambda: JsonRows(outputs.tmp("--json"))) if "--json" in outputs else DiscardedRows
         result = localize(seq, samples, cfg, recorder=recorder, progress=not args.no_progress,
-                          max_frames=args.frames, estimate_sink=bag)
+                          max_frames=args.frames, estimate_sink=bag, row_store=rows)
         recorder.wait_while_serving()
     write_outputs(result, cfg, outputs, extra_config={"checkpoint": args.checkpoint, "sequence": args.sequence},
                   checkpoint=args.checkpoint)
@@ -173,4 +188,18 @@ def print_summary(m: dict) -> None:
          f"{m['injection_held_back_frames']}, {m['longest_held_back_run']}"),
         ("ms per frame", fmt(1e3 * m["seconds_per_frame"], ".1f")),
     ]
+    rt = m.get("realtime")
+    if rt is not None:
+        lat = rt["latency_ms"]
+        rows += [
+            ("real time: speed, frames processed / dropped",
+             f"{rt['speed']:g}x, {rt['frames_processed']} / {rt['frames_dropped']}"),
+            ("latency p50 / p95 / p99 / max (ms)",
+             " / ".join(fmt(lat[k], ".1f") for k in ("p50_ms", "p95_ms", "p99_ms", "max_ms"))),
+            ("first frame latency (ms)", fmt(rt["first_frame_latency_ms"], ".1f")),
+            ("real-time factor (busy / recording)", fmt(rt["realtime_factor"], ".2f")),
+        ]
+    else:
+        rows.append(("first frame (ms)", fmt(None if m.get("first_frame_seconds") is None
+                                             else 1e3 * m["first_frame_seconds"], ".1f")))
     print_rows(rows)

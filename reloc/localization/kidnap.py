@@ -67,7 +67,8 @@ def kidnap_experiment(scene, make_samples: Callable[[int], Callable], cfg: Kidna
                       setups: dict[str, tuple[str, str]] | None = None, progress: bool = True) -> dict:
     """Run ``cfg.runs`` kidnapped sequences of ``scene``; each proposal setup sees the same samples.
 
-    ``make_samples(run)`` returns a fresh (caching) sample source for that run's sequence.
+    ``make_samples(run)`` returns a fresh sample source for that run's sequence, caching its samples
+    (``SampleSource(cache=True)``): every setup replays the same frames.
     """
     setups = setups or PROPOSAL_SETUPS
     base = cfg.localize or LocalizeConfig()

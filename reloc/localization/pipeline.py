@@ -2,15 +2,23 @@
 
 This module wires the packages together; it holds no algorithm of its own. The pose posterior (the CVAE or
 a baseline) is hidden behind a ``SampleSource`` (frame -> pose samples as arrays), which is all the filter
-ever sees. Samples are cached per frame so the proposal baselines of ``reloc kidnap`` run on the very same
-measurements.
+ever sees. ``reloc kidnap`` caches the samples per frame (``SampleSource(cache=True)``) so that its proposal
+baselines run on the very same measurements; a plain run keeps none.
+
+Memory: a run keeps, per frame, compact float arrays only (poses, errors, the odometry applied; see
+``localize``); what grows faster (the per-frame rows of the JSON, the re-injections) goes to a ``row_store``,
+which ``reloc localize`` keeps on disk as it comes (``reloc.outputs.JsonRows``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import math
+from array import array
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -20,6 +28,7 @@ from filter import FilterConfig, ParticleFilter, uniform_poses
 from filter.se3 import chordal_mean
 from reloc.errors import InputError
 from reloc.evaluation.trajectory import pose_errors, sequence_metrics, unseen_jump
+from reloc.localization.realtime import RealtimePlayer, every_frame, realtime_report
 from reloc.outputs import provenance, write_json
 from reloc.visualization.recording_content import FrameLog
 from reloc.visualization.recording_lifecycle import NullRecorder
@@ -28,6 +37,7 @@ from sequences.base import Frame, Sequence
 from sequences.tum import write_tum
 
 PROPOSALS = ("cvae", "uniform")
+MAX_KIDNAP_SNAPSHOTS = 32  # particle snapshots kept at flagged kidnappings (the figure draws at most 4 in all)
 
 
 @dataclass
@@ -55,10 +65,18 @@ class LocalizeConfig:
     # Fit the filter's kernel width and likelihood power to the model's measured error (a checkpoint calibrated
     # with held-out frames, reloc.inference.measurement_noise); False: the filter settings as given.
     use_measurement_noise: bool = True
+    # Play the sequence at its own stamps, as a robot's camera delivers it (reloc.localization.realtime): the
+    # filter takes the newest frame released and the frames that come while it is busy are dropped, their
+    # odometry composed into the next one's. False: every frame, one after the other, as fast as it goes.
+    realtime: bool = False
+    realtime_speed: float = 1.0  # > 1 plays faster than recorded (the stamps' intervals divided by it)
 
     def __post_init__(self):
         if self.proposal not in PROPOSALS:
             raise InputError(f"proposal must be one of {PROPOSALS}, got {self.proposal!r}")
+        speed = self.realtime_speed
+        if isinstance(speed, bool) or not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
+            raise InputError(f"--realtime-speed: expected a number > 0, got {speed!r}")
         for name in ("kidnap_jump_m", "kidnap_jump_deg"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
@@ -74,9 +92,14 @@ class LocalizeConfig:
 
 
 class SampleSource:
-    """Pose samples of a frame's image from a posterior model, cached by frame index."""
+    """Pose samples of a frame's image from a posterior model.
 
-    def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = True,
+    ``cache``: keep every frame's samples (and confidence) by frame index, for callers that run the same frames
+    again and need the very same measurements (``reloc kidnap``'s proposal baselines); it grows by
+    ``n`` x 96 B a frame (1000 samples: 96 KB), so it is off by default and a run holds the last frame's only.
+    """
+
+    def __init__(self, model, n: int, *, seed: int = 0, precision: str = "fp32", cache: bool = False,
                  importance_factor: int | None = None):
         # torch-heavy; imported here: the filter path stays light
         from reloc.inference.sampling import importance_factor_for
@@ -89,7 +112,8 @@ class SampleSource:
         self.generator = torch.Generator(device=device).manual_seed(seed)
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = {} if cache else None
         self._last: tuple[int, tuple] | None = None
-        self._confidence: dict[int, float] = {}  # frame -> its familiarity (checkpoints calibrated for it)
+        # frame -> its familiarity (checkpoints calibrated for it): every frame's with the cache, else the last's
+        self._confidence: dict[int, float] = {}
 
     def confidence(self, index: int) -> float | None:
         """How familiar frame ``index``'s image is to the model (reloc.inference.confidence), once sampled;
@@ -109,6 +133,8 @@ class SampleSource:
                               importance_factor=self.importance_factor, features=feats)
         familiarity = getattr(self.model, "familiarity", None)
         if familiarity is not None:
+            if self._cache is None:
+                self._confidence.clear()
             self._confidence[index] = float(familiarity.confidence(feats.float().cpu().numpy())[0])
         entry = (R[0].cpu().double().numpy(), t[0].cpu().double().numpy())
         if self._cache is not None:
@@ -141,15 +167,85 @@ class OracleSamples:
         return R, t
 
 
+class RowStore(Protocol):
+    """Where ``localize`` puts what grows with the run (see its ``row_store``)."""
+
+    def append(self, value: dict) -> None: ...
+
+    def __len__(self) -> int: ...
+
+    def __iter__(self) -> Iterator[dict]: ...
+
+
+class DiscardedRows:
+    """A row store for rows nobody reads (``reloc localize`` without ``--json``): counted, not kept."""
+
+    def __init__(self) -> None:
+        self._n = 0
+
+    def append(self, value: dict) -> None:
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self) -> Iterator[dict]:
+        raise TypeError("the rows of this run were not kept (no --json)")
+
+
+class EventLog:
+    """A run's events as ``(frame, text)`` pairs, a sequence as a list of them is, stored compactly (12 B an
+    event: the frame and the number of its text, each distinct text kept once). Some come every frame over a
+    long stretch ("re-injection held back" while no view is unambiguous)."""
+
+    def __init__(self, events: Iterable[tuple[int, str]] = ()) -> None:
+        self._frames = array("q")
+        self._text_ids = array("i")
+        self._ids: dict[str, int] = {}
+        self._texts: list[str] = []
+        self.extend(events)
+
+    def append(self, event: tuple[int, str]) -> None:
+        frame, text = event
+        k = self._ids.setdefault(text, len(self._texts))
+        if k == len(self._texts):
+            self._texts.append(text)
+        self._frames.append(int(frame))
+        self._text_ids.append(k)
+
+    def extend(self, events: Iterable[tuple[int, str]]) -> None:
+        for e in events:
+            self.append(e)
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def __getitem__(self, k: int) -> tuple[int, str]:
+        return self._frames[k], self._texts[self._text_ids[k]]
+
+    def __iter__(self) -> Iterator[tuple[int, str]]:
+        for frame, k in zip(self._frames, self._text_ids, strict=True):
+            yield frame, self._texts[k]
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other)
+
+
 @dataclass
 class LocalizeResult:
     metrics: dict  # the JSON of `reloc localize`
     timestamps_N: np.ndarray
-    T_est_N44: np.ndarray  # NaN rows where the filter had no estimate
-    T_gt_N44: np.ndarray  # NaN rows where the sequence has no ground truth
+    T_est_N44: np.ndarray  # NaN rows where the filter had no estimate (or did not process the frame)
+    T_gt_N44: np.ndarray  # NaN rows where the sequence has no ground truth (the sequence's own array)
     snapshots: dict[int, tuple[np.ndarray, np.ndarray]]  # frame -> (particles_t_N3, weights_N)
-    events: list[tuple[int, str]]
+    events: EventLog  # (frame, text) pairs
     seconds_per_frame: float
+    # Per frame, NaN where undefined or not processed: t_err_m, r_err_deg, top_weight, and confidence (where the
+    # run had one); what the summary figure draws.
+    series: dict[str, np.ndarray] = field(default_factory=dict)
+    processed_N: np.ndarray | None = None  # the frames the filter processed (all but real-time mode's dropped)
+    odometry_N44: np.ndarray | None = None  # the increment applied at each frame processed (NaN: none)
+    odometry_from_N: np.ndarray | None = None  # the frame each increment starts from
 
 
 def scene_box(seq: Sequence) -> tuple[np.ndarray, np.ndarray]:
@@ -200,12 +296,12 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def dead_reckoning(T_start_N44: np.ndarray, odometry_N: list, odometry_from_N: list[int]) -> np.ndarray:
+def dead_reckoning(T_start_N44: np.ndarray, odometry_N, odometry_from_N) -> np.ndarray:
     """The odometry integrated from the first finite pose of ``T_start_N44`` (the ground truth: what the images
     must beat; or the filter's first estimate: the filter reduced to its odometry once seeded).
 
-    ``odometry_N[i]``: frame i's increment from frame ``odometry_from_N[i]`` (None: none; the pose is held).
-    NaN rows before that first pose, and everywhere when there is none.
+    ``odometry_N[i]``: frame i's increment from frame ``odometry_from_N[i]`` (None or a NaN matrix: none; the pose
+    is held). NaN rows before that first pose, and everywhere when there is none.
     """
     n = len(T_start_N44)
     out = np.full((n, 4, 4), np.nan)
@@ -216,7 +312,7 @@ def dead_reckoning(T_start_N44: np.ndarray, odometry_N: list, odometry_from_N: l
     out[k0] = T_start_N44[k0]
     for i in range(k0 + 1, n):
         inc, j = odometry_N[i], odometry_from_N[i]
-        out[i] = out[i - 1] if inc is None or j < k0 else out[j] @ inc
+        out[i] = out[i - 1] if inc is None or j < k0 or np.isnan(inc[0, 0]) else out[j] @ inc
     return out
 
 
@@ -247,7 +343,7 @@ NO_GROUND_TRUTH = ("the sequence has no ground truth: errors, ATE, convergence a
 def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np.ndarray]],
              cfg: LocalizeConfig, *, recorder=None, box: tuple[np.ndarray, np.ndarray] | None = None,
              progress: bool = True, max_frames: int | None = None, snapshot_every: int | None = None,
-             estimate_sink=None) -> LocalizeResult:
+             estimate_sink=None, row_store: Callable[[], RowStore] | None = None) -> LocalizeResult:
     """Run the particle filter over ``seq`` with ``samples(i, frame) -> (R_M33, t_M3)`` as its measurement.
 
     Ground truth is optional: frames without it are localized as the others, and the metrics that need it use
@@ -256,6 +352,15 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     weights_N, T_odom_base)`` called once per frame (``sequences.ros2_estimate.EstimateBagWriter``); the odometry
     pose is the reader's own (``frame.flags["T_odom_cam"]``, a bag's /odom) or else the increments composed from
     the first frame, None where a frame has no odometry.
+    ``row_store``: makes the lists of the metrics that grow with the run (``per_frame``, ``reinjections``);
+    None: Python lists, held in memory. ``reloc localize`` passes ``reloc.outputs.JsonRows`` (kept on disk as
+    they come and copied into the JSON) or ``DiscardedRows`` (no JSON asked), so that a run of any length holds
+    only compact arrays (below) in memory.
+
+    ``cfg.realtime``: play the sequence at its stamps (``RealtimePlayer``): the filter takes the newest frame
+    released, frames that arrive while it is busy are dropped (no estimate, no row, no output of theirs), and
+    the odometry across them is composed (``OdometrySpan``); ``metrics["realtime"]`` reports the frames
+    processed and dropped, the latencies and the real-time factor.
     """
     import time
 
@@ -274,113 +379,168 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     def uniform(m: int):
         return uniform_poses(m, uniform_rng, lo, hi, rotation=cfg.uniform_rotation)
 
+    # What the run keeps per frame, as compact arrays (nothing else grows with the run): poses 128 B a frame
+    # each (a 4x4 float64; 108 000 frames, an hour at 30 Hz, are 14 MB), the rest 8 B. Rows where a frame was
+    # not processed (real-time mode: dropped) stay NaN. The ground truth is the sequence's own array, not a copy.
     T_est = np.full((n, 4, 4), np.nan)
-    T_gt = seq.poses_N44[:n].copy()
+    T_gt = seq.poses_N44[:n]
     has_gt = np.all(np.isfinite(T_gt), axis=(1, 2))
-    T_single = np.full((n, 4, 4), np.nan)
+    any_gt = bool(has_gt.any())
     stamps = np.zeros(n)
-    odometry: list[np.ndarray | None] = []
-    odometry_from: list[int] = []
-    per_frame: list[dict] = []
-    events: list[tuple[int, str]] = []
+    processed = np.zeros(n, bool)
+    odometry = np.full((n, 4, 4), np.nan)  # the increment applied at each frame processed (NaN: none)
+    odometry_from = np.arange(-1, n - 1)  # the frame that increment starts from
+    t_err_N, r_err_N = np.full(n, np.nan), np.full(n, np.nan)
+    s_t_N, s_r_N = np.full(n, np.nan), np.full(n, np.nan)  # the single-image posterior's (mean of its samples)
+    top_weight_N, confidence_N = np.full(n, np.nan), np.full(n, np.nan)
+    latency_N = np.full(n, np.nan)  # real-time mode: release -> end of the filter update
+    store = row_store or list
+    per_frame = store()
+    injections = store()
+    events = EventLog()
     snapshots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     kidnaps: list[int] = []
     found: list[int] = []  # the kidnappings found from ground truth and odometry (not flagged by the data)
-    injections: list[dict] = []
     was_converged = False
     snap_every = snapshot_every or max(1, n // 6)
-    elapsed = 0.0
+    next_snap = 0
+    kidnap_snaps = 0
+    elapsed = busy = 0.0
+    first_frame_s: float | None = None
+    held_back_frames = held_run = longest_held = 0
+    frames_without_odometry = 0
+    n_done = 0
+    prev: int | None = None  # the frame processed last
+    prev_odo = None  # its odometry (None: none)
+    with_confidence = None  # whether the first frame processed had a confidence: the figure's strip
     T_odom = np.eye(4)  # the odometry frame's pose of the camera, composed from the increments when not given
-    for i in tqdm(range(n), desc=f"localize {seq.name}", unit="frame", disable=not progress):
-        frame = seq[i]
-        stamps[i] = frame.timestamp
-        odo_from = int(frame.flags.get("odometry_from", i - 1))  # after an odometry gap: the last frame with it
-        odometry.append(frame.T_prev_cur)
-        odometry_from.append(odo_from)
-        t0 = time.perf_counter()
-        R_s, t_s = samples(i, frame)
-        confidence = samples.confidence(i) if cfg.use_confidence and hasattr(samples, "confidence") else None
-        frame_events: list[str] = []
-        jump = (unseen_jump(T_gt[odo_from], T_gt[i], frame.T_prev_cur)
-                if i > 0 and pf.initialized and odo_from >= 0 else None)
-        if frame.kidnapped:
-            kidnaps.append(i)
-            frame_events.append("kidnapped (ground truth: the robot was carried away)")
-        elif jump is not None and ((cfg.kidnap_jump_m > 0 and jump[0] > cfg.kidnap_jump_m)
-                                   or (cfg.kidnap_jump_deg > 0 and jump[1] > cfg.kidnap_jump_deg)):
-            kidnaps.append(i)
-            found.append(i)
-            frame_events.append(f"kidnapped (found: the ground truth moved {jump[0]:.2f} m / {jump[1]:.0f} deg "
-                                "more than the odometry)")
-        dt = float(frame.timestamp - stamps[i - 1]) if i > 0 else None
-        if not pf.initialized:
-            pf.initialize(*((R_s, t_s) if cfg.proposal == "cvae" else uniform(fcfg.n_particles)))
-            frame_events.append(f"seeded {fcfg.n_particles} particles from the {cfg.proposal} proposal")
-            odo = None
-        else:
-            odo = frame.T_prev_cur
-            if odo is None and odometry[i - 1] is not None:  # said once, where a gap starts
-                frame_events.append("odometry gap: predicting without odometry, the spread grown with the time")
-        prop = (None, None)
-        if fcfg.injection != "none":
-            prop = (R_s, t_s) if cfg.proposal == "cvae" else uniform(len(R_s))
-        res = pf.step(odo, R_s, t_s, *prop, dt_s=dt if odo is None and dt is not None and dt >= 0 else None,
-                      confidence=confidence)
-        elapsed += time.perf_counter() - t0
-        T_est[i] = res.estimate.T_world_cam
-        T_single[i] = _mean_pose(R_s, t_s)
-        t_err, r_err = (float(v[0]) for v in pose_errors(T_est[i:i + 1], T_gt[i:i + 1]))
-        if res.n_injected > 0:
-            frame_events.append(f"re-injection: {res.n_injected} particles from the {cfg.proposal} proposal")
-            injections.append({"frame": i, "timestamp": float(frame.timestamp), "particles": int(res.n_injected)})
-        if res.injection_held_back:
-            frame_events.append("re-injection held back: no unambiguous place named over enough frames"
-                                if fcfg.injection_evidence_frames else
-                                "re-injection held back: the view is ambiguous (ambiguity gate)")
-        if res.converged and not was_converged:
-            frame_events.append("converged")
-        if was_converged and not res.converged:
-            frame_events.append("lost: the belief spread out")
-        was_converged = res.converged
-        events += [(i, e) for e in frame_events]
-        ps = pf.particles
-        weights = pf.weights()
-        if i % snap_every == 0 or frame.kidnapped:
-            snapshots[i] = (ps.t_N3.copy(), weights.copy())
-        w_ratio = res.w_fast / res.w_slow if res.w_slow and res.w_fast is not None else None
-        cov = res.estimate.covariance_6x6()
-        per_frame.append({"timestamp": float(frame.timestamp), "estimate": _pose_row(res.estimate.T_world_cam),
-                          "covariance_6x6": [round(float(v), 9) for v in cov.ravel()],
-                          "hypotheses": [{**_pose_row(h.T_world_cam), "weight": round(float(h.weight), 6)}
-                                         for h in res.hypotheses],
-                          "t_err_m": _finite_or_none(t_err), "r_err_deg": _finite_or_none(r_err),
-                          "n_hypotheses": int(res.n_hypotheses),
-                          "converged": bool(res.converged), "ess": float(res.ess),
-                          "n_injected": int(res.n_injected), "injection_held_back": bool(res.injection_held_back),
-                          "evidence_frames": int(res.evidence_frames), "confidence": confidence,
-                          "top_weight": float(res.estimate.weight), "odometry": frame.T_prev_cur is not None})
-        if estimate_sink is not None:
-            T_given = frame.flags.get("T_odom_cam")
-            if T_given is not None:
-                T_odom_now = np.asarray(T_given, float)
-            elif frame.T_prev_cur is not None and i > 0:
-                T_odom_now = T_odom = T_odom @ frame.T_prev_cur
+    player = RealtimePlayer(seq, n, speed=cfg.realtime_speed) if cfg.realtime else contextlib.nullcontext()
+    bar = tqdm(total=n, desc=f"localize {seq.name}", unit="frame", disable=not progress)
+    with player, bar:
+        for item in (player if cfg.realtime else every_frame(seq, n)):
+            i, frame, span = item.index, item.frame, item.span
+            taken = time.perf_counter()
+            stamps[i] = frame.timestamp
+            odo_from = span.start  # after an odometry gap: the last frame with it
+            processed[i] = True
+            t0 = time.perf_counter()
+            R_s, t_s = samples(i, frame)
+            confidence = samples.confidence(i) if cfg.use_confidence and hasattr(samples, "confidence") else None
+            frame_events: list[str] = []
+            jump = (unseen_jump(T_gt[odo_from], T_gt[i], span.T)
+                    if prev is not None and pf.initialized and odo_from >= 0 else None)
+            if span.kidnapped:
+                kidnaps.append(i)
+                frame_events.append("kidnapped (ground truth: the robot was carried away)")
+            elif jump is not None and ((cfg.kidnap_jump_m > 0 and jump[0] > cfg.kidnap_jump_m)
+                                       or (cfg.kidnap_jump_deg > 0 and jump[1] > cfg.kidnap_jump_deg)):
+                kidnaps.append(i)
+                found.append(i)
+                frame_events.append(f"kidnapped (found: the ground truth moved {jump[0]:.2f} m / {jump[1]:.0f} deg "
+                                    "more than the odometry)")
+            dt = float(frame.timestamp - stamps[prev]) if prev is not None else None
+            if not pf.initialized:
+                pf.initialize(*((R_s, t_s) if cfg.proposal == "cvae" else uniform(fcfg.n_particles)))
+                frame_events.append(f"seeded {fcfg.n_particles} particles from the {cfg.proposal} proposal")
+                odo = None
             else:
-                T_odom_now = None if i > 0 else T_odom
-            estimate_sink.write(int(round(frame.timestamp * 1e9)), res.estimate.T_world_cam, cov, (ps.R_N33, ps.t_N3),
-                                weights, T_odom_now)
-        recorder.log_frame(FrameLog(
-            index=i, timestamp=frame.timestamp, image=frame.image, intrinsics=frame.intrinsics,
-            T_world_cam_gt=frame.T_world_cam, T_world_cam_est=res.estimate.T_world_cam,
-            samples_t_M3=t_s, particles_t_N3=ps.t_N3, particles_w_N=weights,
-            hypotheses=[(h.T_world_cam, h.weight) for h in res.hypotheses],
-            t_err_m=_finite_or_none(t_err), r_err_deg=_finite_or_none(r_err), ess=res.ess,
-            n_hypotheses=res.n_hypotheses, w_ratio=w_ratio, n_injected=res.n_injected, confidence=confidence,
-            events=frame_events))
+                odo = span.T
+                if odo is None and prev_odo is not None:  # said once, where a gap starts
+                    frame_events.append("odometry gap: predicting without odometry, the spread grown with the time")
+            prop = (None, None)
+            if fcfg.injection != "none":
+                prop = (R_s, t_s) if cfg.proposal == "cvae" else uniform(len(R_s))
+            res = pf.step(odo, R_s, t_s, *prop, dt_s=dt if odo is None and dt is not None and dt >= 0 else None,
+                          confidence=confidence)
+            done = time.perf_counter()
+            elapsed += done - t0
+            if first_frame_s is None:
+                first_frame_s = done - t0 if item.released_s is None else done - item.released_s
+            if item.released_s is not None:
+                latency_N[i] = done - item.released_s
+            if prev is not None and span.T is None:
+                frames_without_odometry += 1
+            if span.T is not None:
+                odometry[i] = span.T
+            odometry_from[i] = odo_from
+            T_est[i] = res.estimate.T_world_cam
+            t_err, r_err = (float(v[0]) for v in pose_errors(T_est[i:i + 1], T_gt[i:i + 1]))
+            t_err_N[i], r_err_N[i] = t_err, r_err
+            if res.n_injected > 0:
+                frame_events.append(f"re-injection: {res.n_injected} particles from the {cfg.proposal} proposal")
+                injections.append({"frame": i, "timestamp": float(frame.timestamp), "particles": int(res.n_injected)})
+            if res.injection_held_back:
+                frame_events.append("re-injection held back: no unambiguous place named over enough frames"
+                                    if fcfg.injection_evidence_frames else
+                                    "re-injection held back: the view is ambiguous (ambiguity gate)")
+            held_back_frames += bool(res.injection_held_back)
+            held_run = held_run + 1 if res.injection_held_back else 0
+            longest_held = max(longest_held, held_run)
+            if res.converged and not was_converged:
+                frame_events.append("converged")
+            if was_converged and not res.converged:
+                frame_events.append("lost: the belief spread out")
+            was_converged = res.converged
+            events.extend((i, e) for e in frame_events)
+            ps = pf.particles
+            weights = pf.weights()
+            periodic = i >= next_snap
+            if periodic:
+                next_snap = (i // snap_every + 1) * snap_every
+            if periodic or (span.kidnapped and kidnap_snaps < MAX_KIDNAP_SNAPSHOTS):
+                kidnap_snaps += not periodic
+                snapshots[i] = (ps.t_N3.copy(), weights.copy())
+            w_ratio = res.w_fast / res.w_slow if res.w_slow and res.w_fast is not None else None
+            cov = res.estimate.covariance_6x6()
+            top_weight_N[i] = float(res.estimate.weight)
+            with_confidence = (confidence is not None) if with_confidence is None else with_confidence
+            confidence_N[i] = np.nan if confidence is None else confidence
+            row = {"frame": i} if cfg.realtime else {}
+            row.update({"timestamp": float(frame.timestamp), "estimate": _pose_row(res.estimate.T_world_cam),
+                        "covariance_6x6": [round(float(v), 9) for v in cov.ravel()],
+                        "hypotheses": [{**_pose_row(h.T_world_cam), "weight": round(float(h.weight), 6)}
+                                       for h in res.hypotheses],
+                        "t_err_m": _finite_or_none(t_err), "r_err_deg": _finite_or_none(r_err),
+                        "n_hypotheses": int(res.n_hypotheses),
+                        "converged": bool(res.converged), "ess": float(res.ess),
+                        "n_injected": int(res.n_injected), "injection_held_back": bool(res.injection_held_back),
+                        "evidence_frames": int(res.evidence_frames), "confidence": confidence,
+                        "top_weight": float(res.estimate.weight), "odometry": span.T is not None})
+            if any_gt:
+                st, sr = (float(v[0]) for v in pose_errors(_mean_pose(R_s, t_s)[None], T_gt[i:i + 1]))
+                s_t_N[i], s_r_N[i] = st, sr
+                row["single_frame_t_err_m"], row["single_frame_r_err_deg"] = _finite_or_none(st), _finite_or_none(sr)
+            if cfg.realtime:
+                row["latency_ms"] = round(float(latency_N[i]) * 1e3, 3)
+                row["dropped_before"] = span.frames - 1
+            per_frame.append(row)
+            if estimate_sink is not None:
+                T_given = frame.flags.get("T_odom_cam")
+                if T_given is not None:
+                    T_odom_now = np.asarray(T_given, float)
+                elif span.T is not None and i > 0:
+                    T_odom_now = T_odom = T_odom @ span.T
+                else:
+                    T_odom_now = None if i > 0 else T_odom
+                estimate_sink.write(int(round(frame.timestamp * 1e9)), res.estimate.T_world_cam, cov,
+                                    (ps.R_N33, ps.t_N3), weights, T_odom_now)
+            recorder.log_frame(FrameLog(
+                index=i, timestamp=frame.timestamp, image=frame.image, intrinsics=frame.intrinsics,
+                T_world_cam_gt=frame.T_world_cam, T_world_cam_est=res.estimate.T_world_cam,
+                samples_t_M3=t_s, particles_t_N3=ps.t_N3, particles_w_N=weights,
+                hypotheses=[(h.T_world_cam, h.weight) for h in res.hypotheses],
+                t_err_m=_finite_or_none(t_err), r_err_deg=_finite_or_none(r_err), ess=res.ess,
+                n_hypotheses=res.n_hypotheses, w_ratio=w_ratio, n_injected=res.n_injected, confidence=confidence,
+                events=frame_events))
+            prev, prev_odo = i, span.T
+            n_done += 1
+            bar.update(i + 1 - bar.n)
+            busy += time.perf_counter() - taken
+    proc_gt = has_gt & processed  # the metrics score the frames processed that have ground truth
     metrics = {
         "sequence": seq.name,
         "frames": int(n),
-        "ground_truth_frames": int(has_gt.sum()),
+        "ground_truth_frames": int(proc_gt.sum()),
         "proposal": cfg.proposal,
         "injection": fcfg.injection,
         # The measurement model the filter ran with: the settings', or fitted to the model's measured error.
@@ -389,31 +549,35 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
                         "calibrated": noise is not None and cfg.use_measurement_noise},
         "particles": fcfg.n_particles,
         "samples_per_frame": cfg.n_samples,
-        "seconds_per_frame": elapsed / n,
-        "frames_without_odometry": int(sum(o is None for o in odometry[1:])),
+        "seconds_per_frame": elapsed / n_done,
+        # The first frame, apart: it seeds the filter and loads its compiled loops (compiles them, the first
+        # time on a machine); real-time mode counts from its release.
+        "first_frame_seconds": first_frame_s,
+        "frames_without_odometry": frames_without_odometry,
         "reinjections": injections,
         # Frames on which the ambiguity gate held re-injection back, and the longest run of them: a long run
         # means the filter wanted to relocalise and no view was unambiguous enough (FilterConfig).
-        "injection_held_back_frames": int(sum(r["injection_held_back"] for r in per_frame)),
-        "longest_held_back_run": longest_run([r["injection_held_back"] for r in per_frame]),
+        "injection_held_back_frames": held_back_frames,
+        "longest_held_back_run": longest_held,
     }
-    if has_gt.any():
-        t_err_N, r_err_N = pose_errors(T_est, T_gt)
-        s_t_N, s_r_N = pose_errors(T_single, T_gt)
-        metrics.update(ground_truth_metrics(t_err_N, r_err_N, kidnaps, has_gt, cfg))
+    if cfg.realtime:
+        metrics["realtime"] = realtime_report(player, latency_N[processed], busy, n_done)
+    if any_gt and proc_gt.any():
+        metrics.update(ground_truth_metrics(t_err_N, r_err_N, kidnaps, proc_gt, cfg))
         converged = metrics["converged_frame"]
-        after = has_gt & (np.arange(n) >= converged) if converged is not None else np.zeros(n, bool)
+        after = proc_gt & (np.arange(n) >= converged) if converged is not None else np.zeros(n, bool)
         T_dr = dead_reckoning(T_gt, odometry, odometry_from)
         d_t_N, _ = pose_errors(T_dr, T_gt)
-        dr_ok = np.isfinite(d_t_N)
+        del T_dr
+        dr_ok = np.isfinite(d_t_N) & processed
         # The odometry from the filter's own first estimate: what the images add once the filter is seeded.
         o_t_N, _ = pose_errors(dead_reckoning(T_est, odometry, odometry_from), T_gt)
-        o_ok = np.isfinite(o_t_N)
+        o_ok = np.isfinite(o_t_N) & processed
         metrics.update({
             "kidnap_frames_found": found,  # of kidnap_frames, those found by LocalizeConfig.kidnap_jump_*
             # The single-image posterior alone (mean of its samples), on the same frames, for comparison.
-            "single_frame_median_translation_m": float(np.median(s_t_N[has_gt])),
-            "single_frame_median_rotation_deg": float(np.median(s_r_N[has_gt])),
+            "single_frame_median_translation_m": float(np.median(s_t_N[proc_gt])),
+            "single_frame_median_rotation_deg": float(np.median(s_r_N[proc_gt])),
             "single_frame_median_translation_after_convergence_m": (
                 float(np.median(s_t_N[after])) if after.any() else None),
             # The odometry alone, integrated from the first ground-truth pose (blind to kidnappings): every
@@ -421,14 +585,16 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
             "dead_reckoning_ate_rmse_m": float(np.sqrt(np.mean(d_t_N[dr_ok] ** 2))) if dr_ok.any() else None,
             "dead_reckoning_final_error_m": float(d_t_N[dr_ok][-1]) if dr_ok.any() else None,
             "odometry_from_first_estimate_ate_m": float(np.sqrt(np.mean(o_t_N[o_ok] ** 2))) if o_ok.any() else None,
-            "filter_ate_all_frames_m": float(np.sqrt(np.mean(t_err_N[has_gt] ** 2))),
+            "filter_ate_all_frames_m": float(np.sqrt(np.mean(t_err_N[proc_gt] ** 2))),
         })
-        for row, st, sr in zip(per_frame, s_t_N, s_r_N, strict=True):
-            row["single_frame_t_err_m"], row["single_frame_r_err_deg"] = _finite_or_none(st), _finite_or_none(sr)
     else:
         metrics["metrics_absent"] = NO_GROUND_TRUTH
     metrics["per_frame"] = per_frame
-    return LocalizeResult(metrics, stamps, T_est, T_gt, snapshots, events, elapsed / n)
+    series = {"t_err_m": t_err_N, "r_err_deg": r_err_N, "top_weight": top_weight_N}
+    if with_confidence:
+        series["confidence"] = confidence_N
+    return LocalizeResult(metrics, stamps, T_est, T_gt, snapshots, events, elapsed / n_done, series=series,
+                          processed_N=processed, odometry_N44=odometry, odometry_from_N=odometry_from)
 
 
 def longest_run(flags) -> int:
@@ -462,14 +628,14 @@ def write_outputs(result: LocalizeResult, cfg: LocalizeConfig, outputs: OutputSe
     if "--figure" in outputs:
         from reloc.visualization.figures import summary_figure
 
-        pf = result.metrics["per_frame"]
-
-        def series(key):
-            return np.array([np.nan if r[key] is None else r[key] for r in pf], dtype=float)
-
-        summary_figure(outputs.tmp("--figure"), result.T_gt_N44[:, :3, 3], result.T_est_N44[:, :3, 3],
-                       series("t_err_m"), series("r_err_deg"), result.snapshots, result.events,
+        s = result.series
+        proc = result.processed_N
+        # Real-time mode: the frames processed only, drawn at their frame numbers (dropped ones have no estimate).
+        keep = slice(None) if proc is None or proc.all() else proc
+        frames_N = None if proc is None or proc.all() else np.flatnonzero(proc)
+        summary_figure(outputs.tmp("--figure"), result.T_gt_N44[keep, :3, 3], result.T_est_N44[keep, :3, 3],
+                       s["t_err_m"][keep], s["r_err_deg"][keep], result.snapshots, result.events,
                        title=f"{result.metrics['sequence']}: "
                        f"{result.metrics['proposal']} proposal, {result.metrics['injection']} injection",
-                       weight_N=series("top_weight"),
-                       confidence_N=series("confidence") if pf and pf[0]["confidence"] is not None else None)
+                       weight_N=s["top_weight"][keep],
+                       confidence_N=s["confidence"][keep] if "confidence" in s else None, frames_N=frames_N)

@@ -45,10 +45,11 @@ def open_localize_sequence(spec: str):
 
 
 def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "auto", precision: str = "fp32",
-                       model=None, importance_factor: int | None = None):
+                       model=None, importance_factor: int | None = None, cache: bool = False):
     """``oracle`` (a synthetic sequence's exact posterior) or a checkpoint's model, as a SampleSource.
 
-    Pass ``model`` to reuse one already loaded from that checkpoint.
+    Pass ``model`` to reuse one already loaded from that checkpoint. ``cache``: keep every frame's samples, for
+    a caller that runs the same frames again (``SampleSource``; the oracle keeps none).
     """
     from reloc.localization.pipeline import OracleSamples, SampleSource
 
@@ -63,7 +64,7 @@ def open_sample_source(checkpoint: str, *, n: int, seed: int, device: str = "aut
     if model is None:
         model = load_checkpoint(checkpoint, resolve_device(device))
     return SampleSource(model, n, seed=seed, precision=resolve_precision(precision, model),
-                        importance_factor=importance_factor), model
+                        importance_factor=importance_factor, cache=cache), model
 
 
 def scene_overrides_of(model, scene_name: str) -> dict:

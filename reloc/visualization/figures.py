@@ -85,6 +85,7 @@ def summary_figure(
     overwrite: bool = True,
     weight_N=None,
     confidence_N=None,
+    frames_N=None,
 ) -> Path:
     """Write the summary figure of a run to ``path`` (format from its suffix, e.g. .png), atomically.
 
@@ -95,6 +96,8 @@ def summary_figure(
     ``weight_N``: the estimate's weight per frame; drawn in the lower panel in place of the errors when the
     run has no ground truth (every error NaN), so that a robot's own recording still shows when it was sure.
     ``confidence_N``: each frame's image confidence (a calibrated checkpoint's), drawn in a strip of its own.
+    ``frames_N``: the frame number of each row, increasing (None: 0 .. N-1), for a run that processed some frames
+    only (real-time mode drops some); snapshots and events name frames by these numbers.
     """
     path = Path(path)
     gt = _as_N3(gt_t_N3, "gt_t_N3")
@@ -104,16 +107,31 @@ def summary_figure(
     est = _as_N3(est_t_N3, "est_t_N3", n)
     t_err = _as_N(t_err_m_N, "t_err_m_N", n)
     r_err = _as_N(r_err_deg_N, "r_err_deg_N", n)
+    if frames_N is None:
+        frames = np.arange(n)
+        row_of = {}
+    else:
+        frames = np.asarray(frames_N, dtype=int)
+        if frames.shape != (n,) or np.any(np.diff(frames) <= 0):
+            raise InputError(f"summary_figure: frames_N: expected {n} increasing frame numbers")
+        row_of = {int(f): k for k, f in enumerate(frames)}
+
+    def row(frame: int) -> int:  # the row of a frame number
+        return row_of[frame] if row_of else frame
+
+    def known(frame: int) -> bool:
+        return frame in row_of if row_of else 0 <= frame < n
+
     snapshots: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for frame, (t_P3, w_P) in (particle_snapshots or {}).items():
-        if not 0 <= int(frame) < n:
-            raise InputError(f"summary_figure: particle_snapshots: frame {frame} outside 0..{n - 1}")
+        if not known(int(frame)):
+            raise InputError(f"summary_figure: particle_snapshots: frame {frame} is not one of the frames drawn")
         t_P3 = _as_N3(t_P3, f"particle_snapshots[{frame}] positions")
         w = np.ones(len(t_P3)) if w_P is None else _as_N(w_P, f"particle_snapshots[{frame}] weights", len(t_P3))
         snapshots[int(frame)] = (t_P3, w)
     for frame, text in events:
-        if not 0 <= int(frame) < n:
-            raise InputError(f"summary_figure: events: frame {frame} ({text!r}) outside 0..{n - 1}")
+        if not known(int(frame)):
+            raise InputError(f"summary_figure: events: frame {frame} ({text!r}) is not one of the frames drawn")
     # Major events are drawn and labelled; frequent ones (re-injection, seeding) only as ticks.
     major = [(int(f), _event_kind(t)) for f, t in events if _event_kind(t) in EVENT_COLORS]
     minor = [(int(f), _event_kind(t)) for f, t in events if _event_kind(t) not in EVENT_COLORS]
@@ -151,7 +169,7 @@ def summary_figure(
         ax.annotate("start", start, textcoords="offset points", xytext=(4, 4), fontsize=7)
     labelled = set()
     for frame, kind in major:
-        ax.plot(*track[frame, :2], "X", color=EVENT_COLORS[kind], ms=7, mec="k", mew=0.4,
+        ax.plot(*track[row(frame), :2], "X", color=EVENT_COLORS[kind], ms=7, mec="k", mew=0.4,
                 label=None if kind in labelled else kind)
         labelled.add(kind)
     frame_axes(ax)
@@ -167,16 +185,15 @@ def summary_figure(
         w_rel = w / w.max() if w.max() > 0 else np.ones_like(w)
         sub.scatter(t_P3[order, 0], t_P3[order, 1], c=w_rel[order], cmap="viridis", vmin=0, vmax=1, s=3,
                     linewidths=0, alpha=0.8)
-        if np.all(np.isfinite(gt[frame, :2])):
-            sub.plot(*gt[frame, :2], "*", color=GT_COLOR, ms=11, mec="k", mew=0.6)
-        if np.all(np.isfinite(est[frame, :2])):
-            sub.plot(*est[frame, :2], "P", color=EST_COLOR, ms=8, mec="k", mew=0.5)
+        if np.all(np.isfinite(gt[row(frame), :2])):
+            sub.plot(*gt[row(frame), :2], "*", color=GT_COLOR, ms=11, mec="k", mew=0.6)
+        if np.all(np.isfinite(est[row(frame), :2])):
+            sub.plot(*est[row(frame), :2], "P", color=EST_COLOR, ms=8, mec="k", mew=0.5)
         frame_axes(sub)
         sub.set_title(f"particles at frame {frame}", fontsize=9)
         sub.tick_params(labelleft=False)
 
     err = fig.add_subplot(grid[1, :])
-    frames = np.arange(n)
     no_errors = not np.isfinite(t_err).any()
     if no_errors and weight_N is not None:
         err.plot(frames, _as_N(weight_N, "weight_N", n), color="#e65a28", lw=1.2,
@@ -187,7 +204,7 @@ def summary_figure(
         err.plot(frames, t_err, color="#e65a28", lw=1.2, label="translation error (m)")
         err.set_ylabel("translation error (m)", color="#e65a28")
     err.set_xlabel("frame")
-    err.set_xlim(0, max(n - 1, 1))
+    err.set_xlim(frames[0], max(frames[-1], frames[0] + 1))
     err.grid(True, lw=0.3, alpha=0.5)
     rot = err.twinx()
     n_rot_lines = 0

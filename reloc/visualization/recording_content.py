@@ -44,6 +44,8 @@ from sequences.base import Intrinsics
 
 # Scalar fields of FrameLog, each plotted as plots/<name>.
 SCALAR_NAMES = ("t_err_m", "r_err_deg", "ess", "n_hypotheses", "w_ratio", "n_injected", "confidence")
+# File-only recordings send each plot as columns of this many rows at a time (and the rest at the end).
+SCALAR_BATCH_ROWS = 4096
 
 # Event kind (first word of an event string, see event_kind) -> TextLog level; anything else is INFO.
 EVENT_LEVELS = {
@@ -287,7 +289,8 @@ class RecordingContent:
         self._gt_track = _BlockedTrack(config.track_block_frames)
         self._est_track = _BlockedTrack(config.track_block_frames)
         self._frames_logged = 0
-        # Per plot, (frame, time, value) rows waiting for finish().
+        # Per plot, (frame, time, value) rows waiting to be sent as columns: by finish(), or every
+        # SCALAR_BATCH_ROWS rows, so that a long run holds a bounded number.
         self._batch_scalars = batch_scalars
         self._scalar_rows: dict[str, list[tuple[int, float, float]]] = {k: [] for k in SCALAR_NAMES}
         self._blueprint_sent = False
@@ -461,7 +464,10 @@ class RecordingContent:
             if value is None:
                 continue
             if self._batch_scalars:
-                self._scalar_rows[key].append((int(f.index), float(f.timestamp), float(value)))
+                rows = self._scalar_rows[key]
+                rows.append((int(f.index), float(f.timestamp), float(value)))
+                if len(rows) >= SCALAR_BATCH_ROWS:
+                    self._send_scalar_columns([key])
             else:
                 rec.log(f"plots/{key}", rr.Scalars(float(value)))
 
@@ -489,9 +495,11 @@ class RecordingContent:
         else:
             rec.log("world/hypotheses", rr.Clear(recursive=False))
 
-    def _send_scalar_columns(self) -> None:
-        """The buffered plots, one ``send_columns`` per plot on both timelines (file-only recordings)."""
-        for key, rows in self._scalar_rows.items():
+    def _send_scalar_columns(self, keys=None) -> None:
+        """The buffered plots (of ``keys``; None: all), one ``send_columns`` per plot on both timelines
+        (file-only recordings)."""
+        for key in keys or SCALAR_NAMES:
+            rows = self._scalar_rows[key]
             if not rows:
                 continue
             frame_N, time_N, value_N = (np.array(c) for c in zip(*rows, strict=True))

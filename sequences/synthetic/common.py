@@ -83,7 +83,10 @@ class SceneSequence(Sequence):
         self.scene = scene
         self._poses = np.asarray(poses_N44, dtype=float)
         self._stamps = np.asarray(timestamps_N, dtype=float)
-        self._odometry = odometry
+        # The increments as one (N, 4, 4) array, NaN where a frame has none: 128 B a frame, where a list of
+        # arrays takes twice that.
+        self._odometry = None if odometry is None else np.stack(
+            [np.full((4, 4), np.nan) if T is None else np.asarray(T, float) for T in odometry]).reshape(-1, 4, 4)
         self._kidnapped = (np.zeros(len(self._poses), bool) if kidnapped_N is None
                            else np.asarray(kidnapped_N, bool))
         self.nuisances = nuisances or Nuisances()
@@ -124,7 +127,8 @@ class SceneSequence(Sequence):
             image = self.nuisances.apply(image, rng)
         return Frame(
             image=image, T_world_cam=T.copy(), timestamp=float(self._stamps[i]), intrinsics=self.intrinsics,
-            index=i, T_prev_cur=None if self._odometry is None else self._odometry[i],
+            index=i, T_prev_cur=None if self._odometry is None or np.isnan(self._odometry[i, 0, 0])
+            else self._odometry[i].copy(),
             kidnapped=bool(self._kidnapped[i]),
             true_modes_N44=self.scene.modes(T) if self.with_modes else None,
         )
