@@ -399,3 +399,24 @@ def test_event_levels_follow_the_event_kind(run_rrd):
                                          b.column("TextLog:level").to_pylist(), strict=True):
                 levels[text] = level
     assert levels == {"converged": "INFO", "kidnapped (ground truth)": "WARN"}
+
+
+def test_a_long_file_recording_sends_its_plots_in_batches_with_every_row(tmp_path, monkeypatch):
+    from reloc.visualization import recording_content
+
+    monkeypatch.setattr(recording_content, "SCALAR_BATCH_ROWS", 3)  # a run of 3 rows per batch: 7 frames, 3 sends
+    frames = fake_frames(7)
+    path = tmp_path / "batched.rrd"
+    with make_recorder(path) as rec:
+        for f in frames:
+            rec.log_frame(f)
+    frames_of, _, _ = read_rows(path)
+    assert sorted(frames_of["/plots/t_err_m"]) == list(range(7))
+    values, sends = {}, 0
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == "/plots/t_err_m" and not chunk.is_static:
+            b = chunk.to_record_batch()
+            values.update(zip(b.column("frame").to_pylist(), b.column("Scalars:scalars").to_pylist(), strict=True))
+            sends += 1
+    assert sends == 3  # rows 0-2 and 3-5 as they fill, row 6 at the end
+    assert [values[i] for i in range(7)] == [pytest.approx([f.t_err_m]) for f in frames]
