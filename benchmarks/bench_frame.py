@@ -18,7 +18,6 @@ a second CPU job on the two cores slows every figure.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
 import time

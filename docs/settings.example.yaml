@@ -271,6 +271,10 @@ localize:
   use_confidence: true  # true or false
   # fit the filter's kernel and likelihood power to the model's measured error (calibrated checkpoints)
   use_measurement_noise: true  # true or false
+  # play the sequence at its own stamps, dropping the frames that come while the filter is busy
+  realtime: false  # true or false
+  # real-time playback speed: > 1 plays faster than recorded
+  realtime_speed: 1.0  # a number > 0
 
 # The Rerun recording: what it draws and how large, how often the heavy entities, how its file is guarded.
 recording:
