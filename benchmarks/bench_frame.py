@@ -11,8 +11,9 @@ median and p95 time of each stage of a frame:
 - ``critic``: scoring the draws and keeping 1000 (sampling-importance-resampling; none for K = 1);
 - ``filter``: one particle-filter update (N 2000, M 1000), also split into its parts;
 - ``recording``: logging the frame to a Rerun file (image, samples, particles, hypotheses, plots);
-and the whole frame, with the ratio of each engine's frame to the fastest. Run it with nothing else on the machine:
-a second CPU job on the two cores slows every figure.
+and the whole frame, with the ratio of each engine's frame to the fastest. Every engine and factor runs on every
+frame, in an order rotated from frame to frame, so that a slow minute of a shared machine falls on all alike. Run it
+with nothing else on the machine: a second CPU job on the two cores slows every figure.
 """
 
 from __future__ import annotations
@@ -47,57 +48,75 @@ def stats(ms: list[float]) -> dict:
     return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)), "mean_ms": float(a.mean())}
 
 
-def run(engine: str, factor: int, frames: int, n: int, warmup: int = 10) -> dict:
+class Lane:
+    """One engine and importance factor: its own filter, recording and timings, fed the same frames as the others."""
+
+    def __init__(self, engine: str, factor: int, model, tmp: Path):
+        self.engine, self.factor, self.model = engine, factor, model
+        self.g = torch.Generator().manual_seed(0)
+        self.pf = ParticleFilter(FilterConfig(), np.random.default_rng(1))
+        self.rec = make_recorder(tmp / f"{engine}_x{factor}.rrd")
+        self.parts: dict[str, list[float]] = {k: [] for k in STAGES}
+        self.filter_parts: dict[str, list[float]] = {}
+
+    def frame(self, i: int, seq, n: int, keep: bool) -> None:
+        model, clock = self.model, time.perf_counter
+        t0 = clock()
+        frame = seq[i]
+        t1 = clock()
+        with torch.inference_mode():
+            x = prepare_images(frame.image, model.config, torch.device("cpu"))
+            feats = image_features(model, x, engine=self.engine)
+            t2 = clock()
+            R, t_n = model.sample_from_features(feats, n * self.factor, self.g)
+            t3 = clock()
+            if self.factor > 1:
+                R, t_n = importance_resample(model, feats.float(), R, t_n, n, self.g)
+            t = model.denormalize_t(t_n)
+        R_M, t_M = R[0].double().numpy(), t[0].double().numpy()
+        t4 = clock()
+        res = None
+        if not self.pf.initialized:
+            self.pf.initialize(R_M, t_M)
+        else:
+            res = self.pf.step(frame.T_prev_cur, R_M, t_M, R_M, t_M)
+        t5 = clock()
+        ps = self.pf.particles
+        self.rec.log_frame(FrameLog(
+            index=i, timestamp=frame.timestamp, image=frame.image, intrinsics=seq.intrinsics,
+            T_world_cam_gt=frame.T_world_cam, T_world_cam_est=None if res is None else res.estimate.T_world_cam,
+            samples_t_M3=t_M, particles_t_N3=ps.t_N3, particles_w_N=ps.weights(),
+            hypotheses=[] if res is None else [(h.T_world_cam, h.weight) for h in res.hypotheses]))
+        t6 = clock()
+        if not keep:
+            return
+        for k, v in zip(STAGES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t6 - t0), strict=True):
+            self.parts[k].append(v * 1e3)
+        if res is not None:
+            for k, v in res.timings_ms.items():
+                self.filter_parts.setdefault(k, []).append(v)
+
+    def result(self) -> dict:
+        self.rec.close()
+        return {"engine": self.engine, "importance_factor": self.factor, "frames": len(self.parts["total"]),
+                "stages": {k: stats(v) for k, v in self.parts.items()},
+                "filter_parts": {k: stats(v) for k, v in self.filter_parts.items()}}
+
+
+STAGES = ("frame", "backbone", "decoder", "critic", "filter", "recording", "total")
+
+
+def run(engines: list[str], factors: list[int], frames: int, n: int, warmup: int = 10) -> list[dict]:
+    """Every lane on every frame, the lanes' order rotated from frame to frame: a slow minute of the machine falls
+    on all of them alike."""
     model = load_checkpoint(DEMO)
     seq = open_localize_sequence(f"{model.data_specs[0]}?frames={frames + warmup}&seed=7")
-    g = torch.Generator().manual_seed(0)
-    pf = ParticleFilter(FilterConfig(), np.random.default_rng(1))
-    parts: dict[str, list[float]] = {k: [] for k in ("frame", "backbone", "decoder", "critic", "filter", "recording",
-                                                   "total")}
-    filter_parts: dict[str, list[float]] = {}
-    clock = time.perf_counter
     with tempfile.TemporaryDirectory() as tmp:
-        rec = make_recorder(Path(tmp) / "bench.rrd")
+        lanes = [Lane(e, k, model, Path(tmp)) for k in factors for e in engines]
         for i in range(frames + warmup):
-            t0 = clock()
-            frame = seq[i]
-            t1 = clock()
-            with torch.inference_mode():
-                x = prepare_images(frame.image, model.config, torch.device("cpu"))
-                feats = image_features(model, x, engine=engine)
-                t2 = clock()
-                R, t_n = model.sample_from_features(feats, n * factor, g)
-                t3 = clock()
-                if factor > 1:
-                    R, t_n = importance_resample(model, feats.float(), R, t_n, n, g)
-                t = model.denormalize_t(t_n)
-            R_M, t_M = R[0].double().numpy(), t[0].double().numpy()
-            t4 = clock()
-            if not pf.initialized:
-                pf.initialize(R_M, t_M)
-                res = None
-            else:
-                res = pf.step(frame.T_prev_cur, R_M, t_M, R_M, t_M)
-            t5 = clock()
-            ps = pf.particles
-            rec.log_frame(FrameLog(index=i, timestamp=frame.timestamp, image=frame.image, intrinsics=seq.intrinsics,
-                                   T_world_cam_gt=frame.T_world_cam,
-                                   T_world_cam_est=None if res is None else res.estimate.T_world_cam,
-                                   samples_t_M3=t_M, particles_t_N3=ps.t_N3, particles_w_N=ps.weights(),
-                                   hypotheses=[] if res is None else [(h.T_world_cam, h.weight)
-                                                                      for h in res.hypotheses]))
-            t6 = clock()
-            if i < warmup:
-                continue
-            for k, v in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t6 - t0), strict=True):
-                parts[k].append(v * 1e3)
-            if res is not None:
-                for k, v in res.timings_ms.items():
-                    filter_parts.setdefault(k, []).append(v)
-        rec.close()
-    return {"engine": engine, "importance_factor": factor, "frames": frames,
-            "stages": {k: stats(v) for k, v in parts.items()},
-            "filter_parts": {k: stats(v) for k, v in filter_parts.items()}}
+            for j in range(len(lanes)):
+                lanes[(i + j) % len(lanes)].frame(i, seq, n, keep=i >= warmup)
+        return [lane.result() for lane in lanes]
 
 
 def main() -> int:
@@ -111,7 +130,7 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     print(f"CPU: {cpu_model()}; ISA: {' '.join(isa_flags()) or '-'}; threads {args.threads}; torch {torch.__version__}")
     engines = ["torch"] + (["onnxruntime"] if onnxruntime_available() else [])
-    rows = [run(e, k, args.frames, args.samples) for k in args.importance for e in engines]
+    rows = run(engines, args.importance, args.frames, args.samples)
     best = min(r["stages"]["total"]["median_ms"] for r in rows)
     names = list(rows[0]["stages"])
     print(f"\nthe demo's frame, {args.frames} frames after a warm-up, median ms (p95 of the whole frame):")
