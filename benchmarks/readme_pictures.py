@@ -28,7 +28,7 @@ def main() -> int:
     args = ap.parse_args()
     reloc = str(Path(sys.executable).with_name("reloc"))
     subprocess.run([reloc, "demo", "--out", str(args.out), "--overwrite", "--no-progress"], check=True)
-    tmp_summary, tmp_viewer = IMG / ".demo_summary.png.tmp", IMG / ".viewer.png.tmp"
+    tmp_summary, tmp_viewer = IMG / ".demo_summary.tmp.png", IMG / ".viewer.tmp.png"  # the viewer wants .png
     try:
         shutil.copyfile(args.out / "demo.png", tmp_summary)
         shot = [sys.executable, str(ROOT / "benchmarks" / "viewer_screenshot.py"), str(args.out / "demo.rrd"),
