@@ -9,8 +9,8 @@ from reloc.inference.sampling import image_features, sample_tensors
 from reloc.models import build_model
 from reloc.models.base import PoseNormalization
 
-pytest.importorskip("onnxruntime", reason="the optional 'onnx' extra is not installed")
-pytest.importorskip("onnx", reason="the optional 'onnx' extra is not installed")
+pytest.importorskip("onnxruntime", reason="ONNX Runtime is not installed")
+pytest.importorskip("onnx", reason="ONNX Runtime is not installed")
 
 torch.set_num_threads(1)
 
