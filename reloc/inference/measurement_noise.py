@@ -89,16 +89,16 @@ def _log_density(d2_FM, c_FM, h, s):
 def _autocorrelation_time(errors_F3: np.ndarray, stretch_F: np.ndarray) -> float:
     """Integrated autocorrelation time of the error vectors (uncentred), pooled over the stretches; the sum stops
     at the first lag whose correlation falls under 0.05, or at half the shortest stretch."""
-    ids = np.unique(stretch_F)
-    lengths = [int(np.sum(stretch_F == i)) for i in ids]
+    stretches = [errors_F3[stretch_F == i] for i in np.unique(stretch_F)]  # each in path order
+    lengths = [len(e) for e in stretches]
     max_lag = max(1, min(lengths) // 2)
-    energy = sum(float(np.sum(errors_F3[stretch_F == i] ** 2)) for i in ids)
-    if energy <= 0:
+    if sum(float(np.sum(e ** 2)) for e in stretches) <= 0:
         return 1.0
     tau = 1.0
     for k in range(1, max_lag + 1):
-        num = sum(float(np.sum(e[:-k] * e[k:])) for e in (errors_F3[stretch_F == i] for i in ids) if len(e) > k)
-        den = sum(float(np.sum(e[:-k] ** 2)) for e in (errors_F3[stretch_F == i] for i in ids) if len(e) > k)
+        pairs = [e for e in stretches if len(e) > k]
+        num = sum(float(np.sum(e[:-k] * e[k:])) for e in pairs)
+        den = sum(float(np.sum(e[:-k] ** 2)) for e in pairs)
         rho = num / den if den > 0 else 0.0
         if rho < 0.05:
             break
