@@ -188,6 +188,7 @@ def print_summary(m: dict) -> None:
          f"{m['injection_held_back_frames']}, {m['longest_held_back_run']}"),
         ("ms per frame", fmt(1e3 * m["seconds_per_frame"], ".1f")),
     ]
+    rows.append(("start-up before the first frame (s)", fmt(m.get("startup_seconds"), ".2f")))
     rt = m.get("realtime")
     if rt is not None:
         lat = rt["latency_ms"]

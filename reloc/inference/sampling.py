@@ -150,7 +150,8 @@ def sample_tensors(model: PosePosterior, x: torch.Tensor, n: int, *, precision: 
     ``importance_factor`` K > 1 (a checkpoint with an importance critic) draws K * n samples that way and keeps
     n of them by sampling-importance-resampling with the critic's weights (:func:`importance_resample`);
     1 keeps the n samples as drawn; None takes the model's default (its checkpoint's ``sample_config``). Kept
-    samples may repeat. The critic learned its weights for prior samples;
+    samples may repeat. The critic learned its weights for latents drawn from the prior N(0, I), so the
+    proposals must be drawn that way.
     """
     if n < 1:
         raise InputError(f"number of samples must be positive, got {n}")

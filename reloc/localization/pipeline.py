@@ -113,6 +113,7 @@ class SampleSource:
         self.generator = torch.Generator(device=device).manual_seed(seed)
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] | None = {} if cache else None
         self._last: tuple[int, tuple] | None = None
+        self._warm: tuple[np.ndarray, np.ndarray] | None = None  # warm_up's throwaway samples
         # frame -> its familiarity (checkpoints calibrated for it): every frame's with the cache, else the last's
         self._confidence: dict[int, float] = {}
 
@@ -121,27 +122,45 @@ class SampleSource:
         None for a checkpoint without a calibration."""
         return self._confidence.get(index)
 
+    def warm_up(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sample a blank image once and throw the result away: builds the fast inference copy and its engine
+        (the ONNX export and its runtime) and runs every layer once, so that the first real frame pays none of
+        it. A generator of its own: the run's samples are the same with or without it. Returns the throwaway
+        samples (the filter's warm-up step takes them), drawn once: a source that serves several runs
+        (``reloc kidnap``) is warm after the first."""
+        if self._warm is None:
+            size = self.model.config.image_size
+            generator = torch.Generator(device=self.generator.device).manual_seed(0)
+            self._warm = self._draw(np.zeros((size, size, 3), np.uint8), generator)[0]
+        return self._warm
+
     def __call__(self, index: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         if self._cache is not None and index in self._cache:
             return self._cache[index]
         if self._last is not None and self._last[0] == index:
             return self._last[1]
-        from reloc.inference.sampling import image_features, prepare_images, sample_tensors
-
-        x = prepare_images(frame.image, self.model.config, self.generator.device)
-        feats = image_features(self.model, x, precision=self.precision)
-        R, t = sample_tensors(self.model, x, self.n, precision=self.precision, generator=self.generator,
-                              importance_factor=self.importance_factor, features=feats)
-        familiarity = getattr(self.model, "familiarity", None)
-        if familiarity is not None:
+        entry, confidence = self._draw(frame.image, self.generator)
+        if confidence is not None:
             if self._cache is None:
                 self._confidence.clear()
-            self._confidence[index] = float(familiarity.confidence(feats.float().cpu().numpy())[0])
-        entry = (R[0].cpu().double().numpy(), t[0].cpu().double().numpy())
+            self._confidence[index] = confidence
         if self._cache is not None:
             self._cache[index] = entry
         self._last = (index, entry)
         return entry
+
+    def _draw(self, image, generator: torch.Generator) -> tuple[tuple[np.ndarray, np.ndarray], float | None]:
+        """((R_M33, t_M3) as float64 arrays, the image's familiarity or None) of one image."""
+        from reloc.inference.sampling import image_features, prepare_images, sample_tensors
+
+        x = prepare_images(image, self.model.config, generator.device)
+        feats = image_features(self.model, x, precision=self.precision)
+        R, t = sample_tensors(self.model, x, self.n, precision=self.precision, generator=generator,
+                              importance_factor=self.importance_factor, features=feats)
+        familiarity = getattr(self.model, "familiarity", None)
+        confidence = (None if familiarity is None
+                      else float(familiarity.confidence(feats.float().cpu().numpy())[0]))
+        return (R[0].cpu().double().numpy(), t[0].cpu().double().numpy()), confidence
 
 
 class OracleSamples:
@@ -341,6 +360,28 @@ NO_GROUND_TRUTH = ("the sequence has no ground truth: errors, ATE, convergence a
                    "is computed from anything else")
 
 
+def warm_up(samples, fcfg: FilterConfig) -> float:
+    """Run everything a frame runs once, on made-up input, before the first frame: the model's inference copy
+    and engine (``samples.warm_up()`` where the source has one) and the filter's compiled kernels (loaded from
+    their disk cache, or compiled where there is none), through a throwaway filter with a generator of its own.
+    The run's own filter and samples are untouched. Returns the seconds it took (``startup_seconds``)."""
+    import time
+
+    t0 = time.perf_counter()
+    warm = getattr(samples, "warm_up", None)
+    if warm is not None:
+        R, t = warm()
+    else:  # two made-up look-alike places: the mode-balanced pass and the clustering run too
+        rng = np.random.default_rng(0)
+        R = np.repeat(np.eye(3)[None], 128, axis=0)
+        t = rng.normal(0.0, 0.05, (128, 3)) + np.repeat([[0.0, 0.0, 0.0], [1.2, 0.0, 0.0]], 64, axis=0)
+    pf = ParticleFilter(fcfg, rng=np.random.default_rng(0))
+    pf.initialize(R, t)
+    for _ in range(2):
+        pf.step(np.eye(4), R, t, R, t)
+    return time.perf_counter() - t0
+
+
 def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np.ndarray]],
              cfg: LocalizeConfig, *, recorder=None, box: tuple[np.ndarray, np.ndarray] | None = None,
              progress: bool = True, max_frames: int | None = None, snapshot_every: int | None = None,
@@ -415,6 +456,9 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     prev_odo = None  # its odometry (None: none)
     with_confidence = None  # whether the first frame processed had a confidence: the figure's strip
     T_odom = np.eye(4)  # the odometry frame's pose of the camera, composed from the increments when not given
+    # Before the first frame, as a robot's localizer starts before its camera does: the first frame's latency is
+    # then the frame's own, not the model's or the kernels' start-up.
+    startup_s = warm_up(samples, fcfg)
     player = RealtimePlayer(seq, n, speed=cfg.realtime_speed) if cfg.realtime else contextlib.nullcontext()
     bar = tqdm(total=n, desc=f"localize {seq.name}", unit="frame", disable=not progress)
     with player, bar:
@@ -551,9 +595,11 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         "particles": fcfg.n_particles,
         "samples_per_frame": cfg.n_samples,
         "seconds_per_frame": elapsed / n_done,
-        # The first frame, apart: it seeds the filter and loads its compiled loops (compiles them, the first
-        # time on a machine); real-time mode counts from its release.
+        # The first frame, apart (real-time mode counts from its release); what starting costs (the model's
+        # engine, the filter's compiled loops: loaded from their cache, or compiled the first time on a machine)
+        # is paid before it, in startup_seconds.
         "first_frame_seconds": first_frame_s,
+        "startup_seconds": startup_s,
         "frames_without_odometry": frames_without_odometry,
         "reinjections": injections,
         # Frames on which the ambiguity gate held re-injection back, and the longest run of them: a long run

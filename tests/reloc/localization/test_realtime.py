@@ -84,7 +84,7 @@ def test_a_filter_faster_than_the_camera_drops_nothing_and_matches_the_offline_r
     # The same frames with the same measurements: the same estimates, frame for frame.
     assert np.array_equal(rt.T_est_N44, offline.T_est_N44)
     assert np.array_equal(rt.odometry_N44, offline.odometry_N44, equal_nan=True)
-    timing = {"seconds_per_frame", "first_frame_seconds", "realtime", "per_frame"}
+    timing = {"seconds_per_frame", "first_frame_seconds", "startup_seconds", "realtime", "per_frame"}
     assert {k: v for k, v in rt.metrics.items() if k not in timing} == \
         {k: v for k, v in offline.metrics.items() if k not in timing}
     rows = rt.metrics["per_frame"]
@@ -262,3 +262,33 @@ def test_an_odometry_span_composes_in_order_and_keeps_the_gap_semantics():
     span.add(7, frame(7, b))
     assert span.start == 3 and span.frames == 3 and np.array_equal(span.T, a @ b)
     assert not np.array_equal(a @ b, b @ a)
+
+
+def test_warm_up_leaves_the_run_as_it_was_and_builds_what_the_first_frame_would():
+    import torch
+
+    from reloc.config import ModelConfig
+    from reloc.inference import sampling
+    from reloc.localization.pipeline import SampleSource, warm_up
+    from reloc.models import build_model
+    from reloc.models.base import PoseNormalization
+
+    cfg = ModelConfig(backbone="resnet10", base_width=8, image_size=32, resize_size=32, hidden_dim=32,
+                      embed_dim=32, decoder_depth=2, encoder_depth=2)
+    torch.manual_seed(0)
+    model = build_model("cvae", cfg, PoseNormalization.from_positions(np.zeros((2, 3)))).eval()
+    seq = make_scene("ceiling").sequence(2, seed=3)
+    cold, warm = SampleSource(model, 50, seed=4), SampleSource(model, 50, seed=4)
+    state = warm.generator.get_state().clone()
+    assert warm_up(warm, CFG.filter_config()) > 0
+    assert torch.equal(warm.generator.get_state(), state)  # its own generator: the run's is untouched
+    assert model in sampling._inference_copies  # the fast inference copy is built before the first frame
+    assert warm.warm_up() is warm.warm_up()  # drawn once: a source serving several runs is warm after the first
+    for a, b in zip(cold(0, seq[0]), warm(0, seq[0]), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_localize_reports_the_start_up_apart_from_the_first_frame():
+    seq = make_scene("ceiling").sequence(6, seed=3)
+    m = localize(seq, OracleSamples(100, seed=0), CFG, progress=False).metrics
+    assert m["startup_seconds"] > 0 and m["first_frame_seconds"] > 0
