@@ -156,15 +156,6 @@ class TrainConfig(RelocSettings):
     lambda_t: float = Field(4.0, gt=0, description="weight of ||t_hat - t||_2 in the normalised scene frame")
     latent_samples: int = Field(1000, ge=1, description="M, reparameterised samples of z ~ q(z|y) per training "
                                 "image")
-    # Best-of-many from the prior (Bhattacharyya et al., CVPR 2018; not in the paper): K latents drawn from
-    # N(0, I) per training view are decoded, and the one nearest the true pose is pulled onto it. The CVAE's own
-    # loss decodes latents of q(z | x, y) only, so nothing asks that every pose an image fits be reached from the
-    # prior, which is where inference draws; a look-alike place the decoder serves from a corner of the latent
-    # space few prior draws reach is missed (docs/experiments/mode-coverage).
-    prior_best_of: int = Field(0, ge=0, description="K prior latents decoded per training view, the nearest pulled "
-                               "onto the true pose (best-of-many; 0: off)")
-    prior_best_of_weight: float = Field(1.0, ge=0, description="weight of the best-of-many term (its d_pose, "
-                                        "lambda_r rot + lambda_t trans)")
     # Synthetic scenes with landmarks only (not in the paper): this fraction of the training views is drawn among
     # the views with no landmark in sight (the multimodal ones), on top of those a uniform draw gives anyway.
     ambiguous_fraction: Fraction = Field(0.0, ge=0, lt=1, description="share of training views drawn among those "

@@ -114,23 +114,25 @@ def read_checkpoint(path: str | Path) -> dict:
     return ckpt
 
 
-# Training options removed after their experiments lost (docs/experiments/README.md). A checkpoint that holds one
-# at the value that meant "off" loads as before; any other value is refused, naming the commit that has it.
-RETIRED_TRAIN_FIELDS = {"beta_end": None, "kl_free_nats_per_dim": 0.0, "prior_wta_weight": 0.0,
-                        "fragment_fraction": 0.0}
-# Without effect on the result: prior_wta_samples while prior_wta_weight is off; prefetch gave the same batches.
-RETIRED_ANY_VALUE = {"prior_wta_samples", "prefetch"}
-RETIRED_AT = "9be9cc4"
+# Training options removed after their experiments lost (docs/experiments/README.md), each with the value that
+# meant "off" and the last commit that has it. A checkpoint that holds one at its "off" value loads as before; any
+# other value is refused, naming that commit.
+RETIRED_TRAIN_FIELDS = {"beta_end": (None, "9be9cc4"), "kl_free_nats_per_dim": (0.0, "9be9cc4"),
+                        "prior_wta_weight": (0.0, "9be9cc4"), "fragment_fraction": (0.0, "9be9cc4"),
+                        "prior_best_of": (0, "8901692")}
+# Without effect on the result: prior_wta_samples while prior_wta_weight is off, prior_best_of_weight while
+# prior_best_of is; prefetch gave the same batches.
+RETIRED_ANY_VALUE = {"prior_wta_samples", "prefetch", "prior_best_of_weight"}
 
 
 def without_retired(train_config, path: str | Path):
     if not isinstance(train_config, dict):
         return train_config  # model_validate says what is wrong with it
     kept = dict(train_config)
-    for name, off in RETIRED_TRAIN_FIELDS.items():
+    for name, (off, commit) in RETIRED_TRAIN_FIELDS.items():
         if name in kept and kept.pop(name) != off:
             raise CheckpointError(f"{path} [train_config.{name}]: trained with the retired option {name} = "
-                                  f"{train_config[name]!r}; load it with commit {RETIRED_AT} or earlier")
+                                  f"{train_config[name]!r}; load it with commit {commit} or earlier")
     for name in RETIRED_ANY_VALUE:
         kept.pop(name, None)
     return kept

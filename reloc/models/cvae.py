@@ -138,12 +138,6 @@ class CVAEPosePosterior(PosePosterior):
         loss = beta * kl_Bd.mean(0).sum() + cfg.lambda_r * rot + cfg.lambda_t * trans
         terms = {"kl": kl.detach(), "rot": rot.detach(), "trans": trans.detach(),
                  "beta": torch.tensor(beta)}
-        if cfg.prior_best_of > 0:  # best-of-many: the nearest of K prior decodes onto the true pose
-            z_prior = torch.randn(mu.shape[0], cfg.prior_best_of, mu.shape[1], device=mu.device, generator=generator)
-            d_prior, _, _ = pose_distance(*self.decode(feats, z_prior), R_B33, t_n, cfg)
-            best = d_prior.min(1).values.mean()
-            loss = loss + cfg.prior_best_of_weight * best
-            terms["best_of"] = best.detach()
         if self.critic is not None and cfg.critic_weight > 0:
             critic = self.critic_loss(feats.detach(), R_B33, t_n, cfg.critic_negatives, critic_generator,
                                       cfg.critic_jitter_t, cfg.critic_jitter_deg)

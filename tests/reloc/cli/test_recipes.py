@@ -117,10 +117,14 @@ def test_export_keeps_what_inference_needs_and_samples_the_same(critic_ckpt, tmp
 def test_a_checkpoint_with_a_retired_option_loads_only_where_it_was_off(critic_ckpt, tmp_path):
     ckpt = torch.load(critic_ckpt / "m.pt", weights_only=True)
     ckpt["train_config"].update(beta_end=None, kl_free_nats_per_dim=0.0, prior_wta_weight=0.0, prior_wta_samples=64,
-                                fragment_fraction=0.0, prefetch=False)
+                                fragment_fraction=0.0, prefetch=False, prior_best_of=0, prior_best_of_weight=1.0)
     torch.save(ckpt, tmp_path / "old.pt")
     assert load_checkpoint(tmp_path / "old.pt").train_config == load_checkpoint(critic_ckpt / "m.pt").train_config
     ckpt["train_config"]["prior_wta_weight"] = 0.5
     torch.save(ckpt, tmp_path / "on.pt")
-    with pytest.raises(CheckpointError, match=r"train_config.prior_wta_weight.*retired option"):
+    with pytest.raises(CheckpointError, match=r"train_config.prior_wta_weight.*retired option.*9be9cc4"):
         load_checkpoint(tmp_path / "on.pt")
+    ckpt["train_config"].update(prior_wta_weight=0.0, prior_best_of=64)
+    torch.save(ckpt, tmp_path / "best_of.pt")
+    with pytest.raises(CheckpointError, match=r"train_config.prior_best_of.*retired option.*8901692"):
+        load_checkpoint(tmp_path / "best_of.pt")

@@ -244,25 +244,3 @@ def test_world_plus_camera_translation_head():
     assert R.shape == (2, 4, 3, 3) and t.shape == (2, 4, 3)
     with pytest.raises(InputError, match="translation_head"):
         ModelConfig(translation_head="camera")
-
-
-def test_best_of_many_adds_the_nearest_prior_decode_to_the_loss():
-    """prior_best_of K: the loss gains weight x mean over views of the smallest d_pose among K prior decodes
-    (drawn after the q samples, from the same generator); off, the loss is the CVAE's own. Whether it helps is
-    a training's question (docs/experiments/mode-coverage)."""
-    from reloc.models.base import pose_distance
-
-    model = tiny_model().train()
-    images, R, t = torch.rand(3, 3, 16, 16), random_rotations(3), torch.randn(3, 3)
-    plain = TrainConfig(latent_samples=5)
-    cfg = TrainConfig(latent_samples=5, prior_best_of=9, prior_best_of_weight=2.0)
-    loss0, _ = model(images, R, t, step=10, cfg=plain, generator=torch.Generator().manual_seed(0))
-    loss1, terms = model(images, R, t, step=10, cfg=cfg, generator=torch.Generator().manual_seed(0))
-    g = torch.Generator().manual_seed(0)
-    torch.randn(3, 5, model.config.latent_dim, generator=g)  # the q samples come first
-    z = torch.randn(3, 9, model.config.latent_dim, generator=g)
-    feats, t_n = model.features(images), model.normalize_t(t)
-    d, _, _ = pose_distance(*model.decode(feats, z), R, t_n, cfg)
-    best = d.min(1).values.mean()
-    torch.testing.assert_close(terms["best_of"], best.detach())
-    torch.testing.assert_close(loss1, loss0 + 2.0 * best)
