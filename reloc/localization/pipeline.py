@@ -13,6 +13,7 @@ which ``reloc localize`` keeps on disk as it comes (``reloc.outputs.JsonRows``).
 from __future__ import annotations
 
 import contextlib
+import time
 import typing
 from array import array
 from collections.abc import Callable, Iterable, Iterator
@@ -365,8 +366,6 @@ def warm_up(samples, fcfg: FilterConfig) -> float:
     and engine (``samples.warm_up()`` where the source has one) and the filter's compiled kernels (loaded from
     their disk cache, or compiled where there is none), through a throwaway filter with a generator of its own.
     The run's own filter and samples are untouched. Returns the seconds it took (``startup_seconds``)."""
-    import time
-
     t0 = time.perf_counter()
     warm = getattr(samples, "warm_up", None)
     if warm is not None:
@@ -404,8 +403,6 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     the odometry across them is composed (``OdometrySpan``); ``metrics["realtime"]`` reports the frames
     processed and dropped, the latencies and the real-time factor.
     """
-    import time
-
     recorder = recorder or NullRecorder()
     n = len(seq) if max_frames is None else min(len(seq), max_frames)
     if n == 0:
