@@ -172,6 +172,12 @@ filter:
   bandwidth_rot_deg: 8.0  # a number > 0
   # eps: mixture weight of the outlier term of the likelihood
   outlier_weight: 0.2  # a number in (0, 1)
+  # eps of an ambiguous frame (null: outlier_weight on every frame)
+  ambiguous_outlier_weight: null  # null or a number in (0, 1)
+  # Augmented MCL's averages read ambiguous frames with outlier_weight as the floor
+  ambiguous_lost_signal_base: true  # true or false
+  # a frame is ambiguous when its largest sample mode holds under this share (for ambiguous_outlier_weight)
+  ambiguous_top_share: 0.9  # a number in [0, 1]
   # beta: weights use l^beta (tempering; see the module docstring)
   likelihood_power: 0.3  # a number in (0, 1]
   # random subset of the samples used by the KDE (null: all)

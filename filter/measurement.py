@@ -79,6 +79,11 @@ class KdeLikelihood:
 
     log_l_N: np.ndarray  # (N,) log l_i, float64
     n_samples: int  # samples that entered the KDE (after dropping invalid rows and subsampling)
+    outlier_weight: float  # the floor eps this frame used (ambiguous_outlier_weight on an ambiguous frame)
+    top_share: float | None = None  # share of the samples in their largest mode; None where not clustered
+    # On a frame whose floor is not outlier_weight: the same likelihood with outlier_weight as its floor (what
+    # a lost signal that must not change with the frame's ambiguity reads); None otherwise.
+    log_l_base_N: np.ndarray | None = None
 
 
 def _features(R_N33: np.ndarray, t_N3: np.ndarray, centre_3: np.ndarray, h: float, s: float,
@@ -142,13 +147,20 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
                    *, bandwidth_trans_m: float, bandwidth_rot_deg: float, outlier_weight: float,
                    rng: np.random.Generator, max_samples: int | None = 256, n_reference: int = 64,
                    n_threads: int = 1, mode_weight_power: float = 1.0, mode_cell_m: float = 0.3,
-                   mode_rot_deg: float = 30.0, mode_min_fraction: float = 0.05) -> KdeLikelihood:
+                   mode_rot_deg: float = 30.0, mode_min_fraction: float = 0.05,
+                   ambiguous_outlier_weight: float | None = None, ambiguous_top_share: float = 0.9) -> KdeLikelihood:
     """Normalised KDE likelihood l_i of particles (R_N33, t_N3) given valid samples (M >= 1).
 
     ``mode_weight_power`` alpha < 1 turns on the mode-balanced form (see :func:`_mode_balanced`): the
     samples are clustered into modes and the weight the network gave each mode enters as
     (share / largest share) ** alpha; alpha = 1 is the plain KDE, alpha = 0 counts every mode as fully
     supported.
+
+    ``ambiguous_outlier_weight``: the floor of an *ambiguous* frame, one whose largest mode holds under
+    ``ambiguous_top_share`` of the samples (None: ``outlier_weight`` on every frame). A learned posterior
+    misses some true modes of an ambiguous view (on the ceiling's views without a landmark it covers about
+    half of them), so on such a frame a pose far from every sample is much less unlikely than on a frame
+    whose samples name one place.
     """
     M = len(samples_R_M33)
     if max_samples is not None and M > max_samples:
@@ -162,11 +174,18 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     G = np.empty((M, 14), dtype=np.float32)
     kde_features(np.ascontiguousarray(samples_R_M33, dtype=float), np.ascontiguousarray(samples_t_M3, dtype=float),
                  centre, h, s, False, G, 0)
-    if mode_weight_power < 1.0:
+    eps = float(outlier_weight)  # 0 < eps < 1, checked by FilterConfig
+    top_share = None
+    if mode_weight_power < 1.0 or ambiguous_outlier_weight is not None:
         label_M = sample_modes(samples_R_M33, samples_t_M3, mode_cell_m, mode_rot_deg)
-        if label_M.max() > 0:
-            return _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, outlier_weight, n_threads,
-                                  mode_weight_power, mode_min_fraction, n_reference)
+        top_share = float(np.bincount(label_M).max() / M)
+        if ambiguous_outlier_weight is not None and top_share < ambiguous_top_share:
+            eps = float(ambiguous_outlier_weight)
+        if mode_weight_power < 1.0 and label_M.max() > 0:
+            log_l = _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, eps, n_threads,
+                                   mode_weight_power, mode_min_fraction, n_reference)
+            return KdeLikelihood(log_l_N=log_l, n_samples=M, outlier_weight=eps, top_share=top_share,
+                                 log_l_base_N=_refloored(log_l, eps, float(outlier_weight)))
     n_ref = min(n_reference, M)
     N = len(R_N33)
     Q = np.empty((N + n_ref, 14), dtype=np.float32)
@@ -176,10 +195,19 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     sums = kernel_sums(Q, G, n_threads)
     # p_bar from the reference samples; each includes its own kernel (= 1), so the mean is >= 1 / M > 0.
     p_bar = float(sums[N:].mean())
-    eps = float(outlier_weight)  # 0 < eps < 1, checked by FilterConfig
     # log l = log((1 - eps) p / p_bar + eps): finite even where p = 0 (a particle far from every sample).
     log_l = np.log(sums[:N] * ((1.0 - eps) / p_bar) + eps)
-    return KdeLikelihood(log_l_N=log_l, n_samples=M)
+    return KdeLikelihood(log_l_N=log_l, n_samples=M, outlier_weight=eps, top_share=top_share,
+                         log_l_base_N=_refloored(log_l, eps, float(outlier_weight)))
+
+
+def _refloored(log_l_N: np.ndarray, eps: float, eps_base: float) -> np.ndarray | None:
+    """log l with the floor eps_base instead of eps: l = (1 - eps) k + eps for the kernel term k in [0, 1],
+    so l_base = (l - eps) (1 - eps_base) / (1 - eps) + eps_base. None when eps is eps_base."""
+    if eps == eps_base:
+        return None
+    k = np.maximum(np.exp(log_l_N) - eps, 0.0) / (1.0 - eps)
+    return np.log(k * (1.0 - eps_base) + eps_base)
 
 
 def logsumexp(x: np.ndarray) -> float:
@@ -209,8 +237,8 @@ def sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: fl
 
 
 def _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, eps, n_threads, alpha, min_fraction,
-                   n_reference) -> KdeLikelihood:
-    """The mode-balanced likelihood
+                   n_reference) -> np.ndarray:
+    """log l_i of the mode-balanced likelihood
 
         l_i = (1 - eps) max_k c_k p_k(x_i) / p_bar_k + eps,   c_k = (pi_k / pi_max) ** alpha * min(1, pi_k / f)
 
@@ -278,4 +306,4 @@ def _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, eps, n_threads, alpha,
             np.maximum(best, kernel_sums(Q, G[rows], n_threads, w_M[rows]), out=best)
         elif len(idx):
             best[idx] = np.maximum(best[idx], kernel_sums(Q_near, G[rows], n_threads, w_M[rows]))
-    return KdeLikelihood(log_l_N=np.log(best + eps), n_samples=M)
+    return np.log(best + eps)

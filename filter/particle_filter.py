@@ -122,6 +122,21 @@ class FilterConfig(Settings):
     # critic-sampled proposal (archive: cpu-recipe; 0.1 with gate 0.8 before, archive: kidnap-modebal).
     outlier_weight: float = Field(0.2, gt=0, lt=1, description="eps: mixture weight of the outlier term of the "
                                   "likelihood")
+    # The floor of an ambiguous frame (its largest sample mode under ambiguous_top_share of the samples; None:
+    # outlier_weight on every frame). A learned posterior misses true modes of ambiguous views (the ceiling's
+    # views without a landmark: about half of them), so such a frame's samples say little against a pose far
+    # from all of them, while a frame whose samples name one place says much. Without it a filter on a
+    # look-alike copy that sees a landmark every few frames stays there: the ambiguous frames between, whose
+    # samples miss the true place, outvote the landmark frames.
+    ambiguous_outlier_weight: float | None = Field(None, gt=0, lt=1, description="eps of an ambiguous frame "
+                                                   "(null: outlier_weight on every frame)")
+    # True: Augmented MCL's lost signal reads every frame with outlier_weight as its floor, so a kidnapping into
+    # a region of ambiguous views still drops it (the ambiguity gate then waits for a view that names a place);
+    # False: it reads the likelihood that weighs the particles.
+    ambiguous_lost_signal_base: bool = Field(True, description="Augmented MCL's averages read ambiguous frames "
+                                             "with outlier_weight as the floor")
+    ambiguous_top_share: float = Field(0.9, ge=0, le=1, description="a frame is ambiguous when its largest "
+                                       "sample mode holds under this share (for ambiguous_outlier_weight)")
     likelihood_power: float = Field(0.3, gt=0, le=1, description="beta: weights use l^beta (tempering; see the "
                                     "module docstring)")
     kde_max_samples: int | None = Field(256, ge=1, description="random subset of the samples used by the KDE "
@@ -254,9 +269,11 @@ class StepResult:
     n_injected: int  # particles replaced by proposal samples in this step
     injection_held_back: bool  # Augmented MCL wanted to inject, the ambiguity gate held it back
     resampled: bool
-    mean_likelihood: float | None  # sum_i w_prior_i * l_i; None when the frame had no valid sample
+    mean_likelihood: float | None  # sum_i w_prior_i * l_i ** beta (what the Augmented-MCL averages read: with
+    # outlier_weight's floor on an ambiguous frame, see ambiguous_lost_signal_base); None: no valid sample
     n_samples_used: int  # measurement samples that entered the KDE (after dropping NaN rows, subsampling)
     evidence_frames: int = 0  # consecutive frames the proposal has named one place (the evidence rule)
+    outlier_weight: float | None = None  # the measurement's floor this frame (None: no valid sample)
     timings_ms: dict[str, float] = field(default_factory=dict)  # wall time of each part of the step
 
 
@@ -397,7 +414,9 @@ class ParticleFilter:
                               rng=self.rng, max_samples=c.kde_max_samples, n_reference=c.kde_n_reference,
                               n_threads=c.n_threads, mode_weight_power=c.mode_weight_power,
                               mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
-                              mode_min_fraction=c.mode_min_fraction)
+                              mode_min_fraction=c.mode_min_fraction,
+                              ambiguous_outlier_weight=c.ambiguous_outlier_weight,
+                              ambiguous_top_share=c.ambiguous_top_share)
 
     def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, dt_s, confidence) -> StepResult:
         c = self.config
@@ -428,13 +447,16 @@ class ParticleFilter:
         log_w = ps.log_w_N
         mean_lik = None
         n_used = 0
+        floor = None
         if len(mR):
             kde = self._weigh(R, t, mR, mt)
-            n_used = kde.n_samples
+            n_used, floor = kde.n_samples, kde.outlier_weight
             log_post = log_w + power * kde.log_l_N
             log_evidence = logsumexp(log_post)  # log sum_i w_prior_i l_i^beta (log_w is normalised)
-            log_w = log_post - log_evidence
             mean_lik = math.exp(log_evidence)
+            if kde.log_l_base_N is not None and c.ambiguous_lost_signal_base:
+                mean_lik = math.exp(logsumexp(log_w + power * kde.log_l_base_N))
+            log_w = log_post - log_evidence
             # A frame trusted less moves the averages less (an unfamiliar view, confidence 0, not at all).
             if self.w_slow is None and trust > 0:
                 self.w_slow = self.w_fast = mean_lik
@@ -485,6 +507,7 @@ class ParticleFilter:
                           converged=bool(converged), ess=ess, w_fast=self.w_fast, w_slow=self.w_slow,
                           n_injected=n_inj, injection_held_back=held_back, resampled=bool(resampled),
                           mean_likelihood=mean_lik, n_samples_used=n_used, evidence_frames=self._place.frames,
+                          outlier_weight=floor,
                           timings_ms={k: v * 1e3 for k, v in timings.items()})
 
     def _proposal_subset(self, pR, pt):

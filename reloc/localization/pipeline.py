@@ -547,6 +547,7 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
                         "converged": bool(res.converged), "ess": float(res.ess),
                         "n_injected": int(res.n_injected), "injection_held_back": bool(res.injection_held_back),
                         "evidence_frames": int(res.evidence_frames), "confidence": confidence,
+                        "outlier_weight": res.outlier_weight,
                         "top_weight": float(res.estimate.weight), "odometry": span.T is not None})
             if any_gt:
                 st, sr = (float(v[0]) for v in pose_errors(_mean_pose(R_s, t_s)[None], T_gt[i:i + 1]))

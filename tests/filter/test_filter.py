@@ -212,3 +212,35 @@ def test_injection_waits_for_an_unambiguous_frame():
     off, _ = _filter(**{**kw, "injection_min_top_share": 0.0})
     r = off.step(None, *oracle_samples(MODE[None], 100, rng), *oracle_samples(two, 300, rng))
     assert r.n_injected == 100  # the book's rule injects from every frame
+
+
+def _after_landmark_views_of_the_true_place(**kw) -> tuple[bool, bool]:
+    """The belief starts on a look-alike copy C of the true place A. Every fourth frame is a landmark view whose
+    samples name A; the three frames between are ambiguous views whose samples find C and another copy D but
+    miss A (as a learned posterior misses about half the modes of such views). Is the estimate at C, at A?"""
+    A, C, D = pose(0.0, 0.0, 0.0), pose(1.2, 0.0, 0.0), pose(0.0, 1.2, 0.0)
+    rng = np.random.default_rng(3)
+    pf = ParticleFilter(FilterConfig(n_particles=1000, **kw), np.random.default_rng(0))
+    pf.initialize(*oracle_samples(C[None], 400, rng))
+    for i in range(80):
+        S = oracle_samples(A[None], 400, rng) if i % 4 == 3 else oracle_samples(np.stack([C, D]), 400, rng)
+        r = pf.step(np.eye(4), *S, *S)
+    t = r.estimate.T_world_cam[:3, 3]
+    return bool(np.linalg.norm(t - C[:3, 3]) < 0.3), bool(np.linalg.norm(t - A[:3, 3]) < 0.3)
+
+
+def test_landmark_views_move_the_belief_off_a_copy_the_ambiguous_views_cannot_hold():
+    # One floor for every frame: the three ambiguous frames outvote each landmark frame.
+    assert _after_landmark_views_of_the_true_place() == (True, False)
+    assert _after_landmark_views_of_the_true_place(ambiguous_outlier_weight=0.8) == (False, True)
+
+
+@pytest.mark.parametrize("base, floor", [(True, 0.2), (False, 0.8)])
+def test_the_lost_signal_reads_an_ambiguous_frame_with_the_usual_floor(base, floor):
+    """A kidnapping into a region of look-alike views must still drop Augmented MCL's averages."""
+    rng = np.random.default_rng(4)
+    far = np.array([pose(40.0, 0.0, 0.0), pose(41.2, 0.0, 0.0)])
+    pf, _ = _filter(ambiguous_outlier_weight=0.8, ambiguous_lost_signal_base=base)
+    r = pf.step(None, *oracle_samples(far, 300, rng))  # every particle far from the samples of both modes
+    assert r.outlier_weight == 0.8
+    assert r.mean_likelihood == pytest.approx(floor ** FilterConfig().likelihood_power)

@@ -144,3 +144,27 @@ def test_pruned_mode_balanced_pass_equals_the_dense_one(monkeypatch):
     monkeypatch.setattr(fm, "_PRUNE_LOG_K", np.inf)
     dense = _kde(R, t, sR, st, mode_weight_power=0.25).log_l_N
     np.testing.assert_allclose(pruned, dense, atol=1e-5)
+
+
+@pytest.mark.parametrize("alpha", [0.25, 1.0])
+def test_an_ambiguous_frame_has_its_own_floor(alpha):
+    """ambiguous_outlier_weight: the floor of a frame whose largest mode holds under ambiguous_top_share."""
+    rng = np.random.default_rng(2)
+    two = np.array([pose(0.0, 0.0, 0.0), pose(1.2, 0.0, 0.0)])
+    far_R, far_t = oracle_samples(pose(1000.0, 0.0, 0.0)[None], 50, rng)
+    ambiguous, unique = oracle_samples(two, 400, rng), oracle_samples(two[:1], 400, rng)
+    kw = dict(mode_weight_power=alpha, ambiguous_outlier_weight=0.6, ambiguous_top_share=0.9)
+    out = _kde(far_R, far_t, *ambiguous, **kw)
+    assert out.outlier_weight == 0.6 and 0.3 < out.top_share < 0.7
+    np.testing.assert_allclose(out.log_l_N, math.log(0.6))
+    out = _kde(far_R, far_t, *unique, **kw)
+    assert out.outlier_weight == EPS and out.top_share == 1.0
+    np.testing.assert_allclose(out.log_l_N, math.log(EPS))
+    # The same likelihood with the usual floor, for a lost signal that must not change with the ambiguity.
+    R, t = draw_from_samples(*ambiguous, 200, rng, 0.3, 10.0)
+    np.testing.assert_allclose(_kde(R, t, *ambiguous, **kw).log_l_base_N,
+                               _kde(R, t, *ambiguous, mode_weight_power=alpha).log_l_N, atol=1e-6)
+    # Near the samples of a frame that names one place, nothing changes.
+    R, t = draw_from_samples(*unique, 200, rng, 0.2, 10.0)
+    np.testing.assert_array_equal(_kde(R, t, *unique, **kw).log_l_N,
+                                  _kde(R, t, *unique, mode_weight_power=alpha).log_l_N)
