@@ -63,7 +63,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--scene", choices=["ceiling"], default=None)
-    ap.add_argument("--layout-seed", type=int, default=None)
+    ap.add_argument("--layout-seed", type=int, default=None, help="default: the checkpoint's own layout")
     ap.add_argument("--runs", type=int, default=40)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--frames", type=int, default=300)
@@ -75,16 +75,22 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     variants = dict(args.variant)
+    model = None
     if args.scene:
+        from reloc.localization.sources import scene_overrides_of
         from sequences.synthetic import make_scene
 
-        scene = make_scene(args.scene, **({} if args.layout_seed is None else {"layout_seed": args.layout_seed}))
+        # The checkpoint's own layout unless --layout-seed names another, as `reloc kidnap` does.
+        _, model = open_sample_source(args.checkpoint, n=1, seed=0, device="cpu")
+        overrides = scene_overrides_of(model, args.scene)
+        if args.layout_seed is not None:
+            overrides["layout_seed"] = args.layout_seed
+        scene = make_scene(args.scene, **overrides)
         sequences = [(f"seed {args.first_seed + r}", lambda r=r: scene.sequence(
             args.frames, seed=args.first_seed + r, kidnap_at=args.frames // 2)) for r in range(args.runs)]
     else:
         sequences = [(Path(b).name, lambda b=b: open_sequence(b)) for b in args.bags]
     rows: dict[str, list[dict]] = {name: [] for name in variants}
-    model = None
     t0 = time.perf_counter()
     for r, (label, make) in enumerate(sequences):
         seq = make()
@@ -127,7 +133,8 @@ def main() -> int:
                       f"{m['recovery_frames']} kidnaps {m['kidnap_frames']} conf {m['confidence_mean']}")
     report = {"checkpoint": args.checkpoint, "cpu": cpu_model(), "provenance": provenance(args.checkpoint),
               "variants": variants, "summary": summary, "per_run": rows,
-              "sequences": [label for label, _ in sequences]}
+              "sequences": [label for label, _ in sequences],
+              "scene": None if not args.scene else {"name": args.scene, **scene.config_dict()}}
     with atomic_output(args.json, overwrite=True) as tmp:
         tmp.write_text(json.dumps(report, indent=2, default=str) + "\n")
     print(f"wrote {args.json}")
