@@ -176,6 +176,8 @@ filter:
   ambiguous_outlier_weight: null  # null or a number in (0, 1)
   # Augmented MCL's averages read ambiguous frames with outlier_weight as the floor
   ambiguous_lost_signal_base: true  # true or false
+  # ambiguous floor only while 1 - w_fast / w_slow is at most this (null: always)
+  ambiguous_floor_max_lost: null  # null or a number in [0, 1]
   # a frame is ambiguous when its largest sample mode holds under this share (for ambiguous_outlier_weight)
   ambiguous_top_share: 0.9  # a number in [0, 1]
   # beta: weights use l^beta (tempering; see the module docstring)

@@ -135,6 +135,11 @@ class FilterConfig(Settings):
     # False: it reads the likelihood that weighs the particles.
     ambiguous_lost_signal_base: bool = Field(True, description="Augmented MCL's averages read ambiguous frames "
                                              "with outlier_weight as the floor")
+    # None: the ambiguous floor on every ambiguous frame; a number: only while the filter is not lost, i.e. while
+    # Augmented MCL's injection fraction 1 - w_fast / w_slow (before the frame) is at most this. A kidnapped
+    # filter then reads the ambiguous frames at full strength (their samples all miss its stale belief).
+    ambiguous_floor_max_lost: float | None = Field(None, ge=0, le=1, description="ambiguous floor only while "
+                                                   "1 - w_fast / w_slow is at most this (null: always)")
     ambiguous_top_share: float = Field(0.9, ge=0, le=1, description="a frame is ambiguous when its largest "
                                        "sample mode holds under this share (for ambiguous_outlier_weight)")
     likelihood_power: float = Field(0.3, gt=0, le=1, description="beta: weights use l^beta (tempering; see the "
@@ -409,13 +414,17 @@ class ParticleFilter:
 
     def _weigh(self, R, t, mR, mt):
         c = self.config
+        ambiguous_eps = c.ambiguous_outlier_weight
+        if ambiguous_eps is not None and c.ambiguous_floor_max_lost is not None and self.w_slow:
+            if 1.0 - self.w_fast / self.w_slow > c.ambiguous_floor_max_lost:
+                ambiguous_eps = None  # lost: every frame at full strength
         return kde_likelihood(R, t, mR, mt, bandwidth_trans_m=c.bandwidth_trans_m,
                               bandwidth_rot_deg=c.bandwidth_rot_deg, outlier_weight=c.outlier_weight,
                               rng=self.rng, max_samples=c.kde_max_samples, n_reference=c.kde_n_reference,
                               n_threads=c.n_threads, mode_weight_power=c.mode_weight_power,
                               mode_cell_m=c.mode_cell_m, mode_rot_deg=c.mode_rot_deg,
                               mode_min_fraction=c.mode_min_fraction,
-                              ambiguous_outlier_weight=c.ambiguous_outlier_weight,
+                              ambiguous_outlier_weight=ambiguous_eps,
                               ambiguous_top_share=c.ambiguous_top_share)
 
     def _step(self, T_prev_cur, meas_R_M33, meas_t_M3, proposal_R, proposal_t, dt_s, confidence) -> StepResult:

@@ -244,3 +244,14 @@ def test_the_lost_signal_reads_an_ambiguous_frame_with_the_usual_floor(base, flo
     r = pf.step(None, *oracle_samples(far, 300, rng))  # every particle far from the samples of both modes
     assert r.outlier_weight == 0.8
     assert r.mean_likelihood == pytest.approx(floor ** FilterConfig().likelihood_power)
+
+
+def test_a_lost_filter_reads_ambiguous_frames_at_full_strength():
+    """ambiguous_floor_max_lost: the ambiguous floor only while Augmented MCL does not say lost."""
+    rng = np.random.default_rng(6)
+    far = np.array([pose(40.0, 0.0, 0.0), pose(41.2, 0.0, 0.0)])
+    pf, _ = _filter(ambiguous_outlier_weight=0.8, ambiguous_floor_max_lost=0.05)
+    assert pf.step(None, *oracle_samples(MODE[None], 300, rng)).outlier_weight == 0.2  # names one place
+    r = pf.step(None, *oracle_samples(far, 300, rng))  # ambiguous, all far: the lost signal drops ...
+    assert r.outlier_weight == 0.8 and 1 - r.w_fast / r.w_slow > 0.05
+    assert pf.step(None, *oracle_samples(far, 300, rng)).outlier_weight == 0.2  # ... so the next reads in full
