@@ -127,7 +127,8 @@ class FilterConfig(Settings):
     # views without a landmark: about half of them), so such a frame's samples say little against a pose far
     # from all of them, while a frame whose samples name one place says much. Without it a filter on a
     # look-alike copy that sees a landmark every few frames stays there: the ambiguous frames between, whose
-    # samples miss the true place, outvote the landmark frames.
+    # samples miss the true place, outvote the landmark frames. Off by default: it also mutes the ambiguous frames
+    # that drop a kidnapped filter's stale belief, and no value won on both tuning layouts (archive: ambiguous-floor).
     ambiguous_outlier_weight: float | None = Field(None, gt=0, lt=1, description="eps of an ambiguous frame "
                                                    "(null: outlier_weight on every frame)")
     # True: Augmented MCL's lost signal reads every frame with outlier_weight as its floor, so a kidnapping into
