@@ -80,7 +80,6 @@ class KdeLikelihood:
     log_l_N: np.ndarray  # (N,) log l_i, float64
     n_samples: int  # samples that entered the KDE (after dropping invalid rows and subsampling)
     outlier_weight: float  # the floor eps this frame used (ambiguous_outlier_weight on an ambiguous frame)
-    top_share: float | None = None  # share of the samples in their largest mode; None where not clustered
     # On a frame whose floor is not outlier_weight: the same likelihood with outlier_weight as its floor (what
     # a lost signal that must not change with the frame's ambiguity reads); None otherwise.
     log_l_base_N: np.ndarray | None = None
@@ -175,16 +174,14 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     kde_features(np.ascontiguousarray(samples_R_M33, dtype=float), np.ascontiguousarray(samples_t_M3, dtype=float),
                  centre, h, s, False, G, 0)
     eps = float(outlier_weight)  # 0 < eps < 1, checked by FilterConfig
-    top_share = None
     if mode_weight_power < 1.0 or ambiguous_outlier_weight is not None:
         label_M = sample_modes(samples_R_M33, samples_t_M3, mode_cell_m, mode_rot_deg)
-        top_share = float(np.bincount(label_M).max() / M)
-        if ambiguous_outlier_weight is not None and top_share < ambiguous_top_share:
+        if ambiguous_outlier_weight is not None and _largest_share(label_M) < ambiguous_top_share:
             eps = float(ambiguous_outlier_weight)
         if mode_weight_power < 1.0 and label_M.max() > 0:
             log_l = _mode_balanced(R_N33, t_N3, G, label_M, centre, h, s, eps, n_threads,
                                    mode_weight_power, mode_min_fraction, n_reference)
-            return KdeLikelihood(log_l_N=log_l, n_samples=M, outlier_weight=eps, top_share=top_share,
+            return KdeLikelihood(log_l_N=log_l, n_samples=M, outlier_weight=eps,
                                  log_l_base_N=_refloored(log_l, eps, float(outlier_weight)))
     n_ref = min(n_reference, M)
     N = len(R_N33)
@@ -197,7 +194,7 @@ def kde_likelihood(R_N33: np.ndarray, t_N3: np.ndarray, samples_R_M33: np.ndarra
     p_bar = float(sums[N:].mean())
     # log l = log((1 - eps) p / p_bar + eps): finite even where p = 0 (a particle far from every sample).
     log_l = np.log(sums[:N] * ((1.0 - eps) / p_bar) + eps)
-    return KdeLikelihood(log_l_N=log_l, n_samples=M, outlier_weight=eps, top_share=top_share,
+    return KdeLikelihood(log_l_N=log_l, n_samples=M, outlier_weight=eps,
                          log_l_base_N=_refloored(log_l, eps, float(outlier_weight)))
 
 
@@ -222,7 +219,12 @@ def top_mode_share(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: 
     unimodal sample set, about 1/K for K equal modes."""
     if len(R_M33) == 0:
         return 0.0
-    return float(np.bincount(sample_modes(R_M33, t_M3, cell_m, rot_deg)).max() / len(R_M33))
+    return _largest_share(sample_modes(R_M33, t_M3, cell_m, rot_deg))
+
+
+def _largest_share(label_M: np.ndarray) -> float:
+    """The share of the samples in the largest mode, from their mode labels."""
+    return float(np.bincount(label_M).max() / len(label_M))
 
 
 def sample_modes(R_M33: np.ndarray, t_M3: np.ndarray, cell_m: float, rot_deg: float) -> np.ndarray:

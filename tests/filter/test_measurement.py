@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from filter import draw_from_samples, kde_likelihood
+from filter.measurement import top_mode_share
 
 from .oracle import oracle_samples, pose
 
@@ -155,10 +156,10 @@ def test_an_ambiguous_frame_has_its_own_floor(alpha):
     ambiguous, unique = oracle_samples(two, 400, rng), oracle_samples(two[:1], 400, rng)
     kw = dict(mode_weight_power=alpha, ambiguous_outlier_weight=0.6, ambiguous_top_share=0.9)
     out = _kde(far_R, far_t, *ambiguous, **kw)
-    assert out.outlier_weight == 0.6 and 0.3 < out.top_share < 0.7
+    assert out.outlier_weight == 0.6 and 0.3 < top_mode_share(*ambiguous, 0.3, 30.0) < 0.7
     np.testing.assert_allclose(out.log_l_N, math.log(0.6))
     out = _kde(far_R, far_t, *unique, **kw)
-    assert out.outlier_weight == EPS and out.top_share == 1.0
+    assert out.outlier_weight == EPS and top_mode_share(*unique, 0.3, 30.0) == 1.0
     np.testing.assert_allclose(out.log_l_N, math.log(EPS))
     # The same likelihood with the usual floor, for a lost signal that must not change with the ambiguity.
     R, t = draw_from_samples(*ambiguous, 200, rng, 0.3, 10.0)
