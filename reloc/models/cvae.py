@@ -24,25 +24,6 @@ from reloc.models.base import (
 
 # --- the CVAE ----------------------------------------------------------------------------------------------
 
-# Samples per pass of the decoder and the critic when no gradient is taken (sampling). One pass over the 8000
-# draws of importance x8 streams every layer's 8000 x 128 activations (4 MB, with the bias copy of each matmul and
-# each ReLU a pass of their own) through main memory; 1024 rows (512 KB) stay near the core's L2 cache. Every
-# sample is computed alone, so the result is the same row by row (archive: realtime-bench).
-INFERENCE_ROWS = 1024
-
-
-def by_rows(fn, *tensors_BK):
-    """``fn(*tensors_BK)`` (each (B, K, ...), the samples on axis 1; returns a tensor or a tuple of them, samples
-    on axis 1), in passes of ``INFERENCE_ROWS`` samples when no gradient is taken and K is larger."""
-    K = tensors_BK[0].shape[1]
-    if torch.is_grad_enabled() or K <= INFERENCE_ROWS:
-        return fn(*tensors_BK)
-    parts = [fn(*(x[:, s:s + INFERENCE_ROWS] for x in tensors_BK)) for s in range(0, K, INFERENCE_ROWS)]
-    if isinstance(parts[0], tuple):
-        return tuple(torch.cat(p, 1) for p in zip(*parts, strict=True))
-    return torch.cat(parts, 1)
-
-
 def kl_to_standard_normal(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     """KL(N(mu, diag(exp(logvar))) || N(0, I)) per row, summed over the latent dimensions."""
     return kl_per_dim(mu, logvar).sum(-1)
@@ -89,12 +70,8 @@ class CVAEPosePosterior(PosePosterior):
         reconstruction from q(z | x, y) 0.39 m median error, against 0.07-0.09 m for views with a landmark;
         benchmarks/ceiling_misses.py).
         """
-        image = self.image_embed(feats_BF).unsqueeze(1)
-
-        def decode_rows(z):
-            return pose_from_output(self.decoder(image + self.latent_embed(z.to(feats_BF.dtype))))
-
-        return by_rows(decode_rows, z_BMd)
+        hidden = self.image_embed(feats_BF).unsqueeze(1) + self.latent_embed(z_BMd.to(feats_BF.dtype))
+        return pose_from_output(self.decoder(hidden))
 
     def encode(self, R_B33: torch.Tensor, t_n_B3: torch.Tensor, feats_BF: torch.Tensor | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -140,18 +117,13 @@ class CVAEPosePosterior(PosePosterior):
         first = self.critic[0][0]  # the Linear over [encoded pose, context]
         n_pose = first.in_features - context_BC.shape[-1]
         # The context is the same for all K poses of an image: its share of the first layer, W_c c + b, is taken
-        # once per image instead of K times over a concatenated input (the same sum; a third of the layer's work).
+        # once per image instead of K times over a concatenated input (the same sum; a third of the layer's
+        # work: 5 % of sampling at importance x8, archive: realtime-bench).
         bias_B1H = torch.addmm(first.bias, context_BC, first.weight[:, n_pose:].T).unsqueeze(1)
-        w_pose = first.weight[:, :n_pose]
-        rest = self.critic[1:]
-
-        def score_rows(R, t_n):
-            y = positional_encoding(torch.cat([t_n, matrix_to_rotation_6d(R)], -1).float(), CRITIC_FREQUENCIES)
-            h = torch.nn.functional.linear(y, w_pose)
-            h += bias_B1H
-            return rest(h.relu_()).squeeze(-1)
-
-        return by_rows(score_rows, R_BK33, t_n_BK3)
+        y = positional_encoding(torch.cat([t_n_BK3, matrix_to_rotation_6d(R_BK33)], -1).float(), CRITIC_FREQUENCIES)
+        h = torch.nn.functional.linear(y, first.weight[:, :n_pose])
+        h += bias_B1H
+        return self.critic[1:](h.relu_()).squeeze(-1)
 
     def sample_from_features(self, feats_BF, n, generator=None):
         z = torch.randn(feats_BF.shape[0], n, self.config.latent_dim, device=feats_BF.device,

@@ -9,7 +9,7 @@ from reloc.config import ModelConfig, TrainConfig
 from reloc.errors import CheckpointError, InputError
 from reloc.inference.sampling import sample
 from reloc.models import build_model
-from reloc.models.base import PoseNormalization, matrix_to_rotation_6d, pose_from_output, rotation_6d_to_matrix
+from reloc.models.base import PoseNormalization, matrix_to_rotation_6d, rotation_6d_to_matrix
 from reloc.models.cvae import kl_to_standard_normal
 from reloc.models.resnet import ResNet, feature_map_size, fold_batchnorm, load_torchvision_weights
 
@@ -244,34 +244,6 @@ def test_world_plus_camera_translation_head():
     assert R.shape == (2, 4, 3, 3) and t.shape == (2, 4, 3)
     with pytest.raises(InputError, match="translation_head"):
         ModelConfig(translation_head="camera")
-
-
-def test_sampling_in_passes_of_rows_matches_one_pass(monkeypatch):
-    """Without gradients the decoder and the critic run in passes of INFERENCE_ROWS samples: the same numbers as
-    one pass, sample by sample; with gradients (training) one pass, as before."""
-    import reloc.models.cvae as cvae
-
-    model = tiny_model(critic_depth=2, translation_head="world+camera").eval()
-    feats = torch.randn(2, model.features.out_dim)
-    z = torch.randn(2, 37, model.config.latent_dim)
-    with torch.no_grad():
-        R1, t1 = model.decode(feats, z)
-        s1 = model.critic_logits(model.critic_context(feats), R1, t1)
-        monkeypatch.setattr(cvae, "INFERENCE_ROWS", 8)  # 37 samples: passes of 8, 8, 8, 8, 5
-        R2, t2 = model.decode(feats, z)
-        s2 = model.critic_logits(model.critic_context(feats), R2, t2)
-    assert R2.shape == R1.shape and t2.shape == t1.shape and s2.shape == s1.shape == (2, 37)
-    torch.testing.assert_close(R2, R1, atol=1e-6, rtol=1e-5)
-    torch.testing.assert_close(t2, t1, atol=1e-6, rtol=1e-5)
-    torch.testing.assert_close(s2, s1, atol=1e-5, rtol=1e-5)
-    calls = []
-    monkeypatch.setattr(cvae, "pose_from_output", lambda out: calls.append(out.shape[1]) or pose_from_output(out))
-    with torch.no_grad():
-        model.decode(feats, z)
-    assert calls == [8, 8, 8, 8, 5]
-    calls.clear()
-    model.decode(feats, z)  # gradients on: one pass
-    assert calls == [37]
 
 
 def test_critic_takes_the_context_once_per_image():
