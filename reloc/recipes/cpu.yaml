@@ -4,7 +4,7 @@
 # translation head; an importance critic trained in a stage of its own after the CVAE, used at sampling time.
 description: ceiling-grade CVAE for a CPU (resnet10 width 16 at 128x128, q(z|x,y), camera-frame head, importance critic)
 hardware: 2 CPU cores
-expected: 10 500 + 16 000 critic iterations, 23 min (Zen 5) to 35-77 min (Zen 3 EPYC); ceiling recall / coverage / precision 0.83-0.99 / 0.78-0.96 / 0.72-0.95 over layouts 0, 17, 29, 41, 53, 67, 88 (>= 0.9 on all three on layouts 0, 29 and 53; 88 precision 0.899)
+expected: 10 500 + 16 000 critic iterations, 23 min (Zen 5) to 35-77 min (Zen 3 EPYC); ceiling recall / coverage / precision 0.83-0.95 / 0.78-0.93 / 0.72-0.95 over the five layouts pre-registered to judge it (41, 53, 67, 88, 94; >= 0.9 on all three on 53 only); 0.91-0.99 / 0.91-0.96 / 0.87-0.93 on layouts 0 (the recipe's own), 17, 29
 model:
   backbone: resnet10
   base_width: 16
