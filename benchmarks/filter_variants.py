@@ -2,7 +2,9 @@
 
 Each ``--variant NAME=OVERRIDES`` is a set of ``FilterConfig`` overrides in YAML flow style (``{}`` for the
 defaults; ``use_confidence: false`` turns off the image confidence of a calibrated checkpoint,
-``use_measurement_noise: false`` its measured measurement noise), e.g.
+``use_measurement_noise: false`` its measured measurement noise, ``initial_pose_from_truth: [M, DEG]`` seeds the
+filter at the first frame's ground-truth pose with that spread, as an operator's initial pose would;
+``[M, DEG, OFF_M, OFF_DEG]``: the pose given off the truth by OFF_M along world x and OFF_DEG about world z), e.g.
 ``old='{injection_evidence_frames: 0, lost_likelihood: 0}'``. Every variant sees the same per-frame samples
 (one caching sample source per sequence), so differences are the filter's alone.
 
@@ -30,11 +32,12 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+from scipy.spatial.transform import Rotation
 
 from filter import FilterConfig
 from reloc.config import updated
 from reloc.localization.kidnap import summarize_runs
-from reloc.localization.pipeline import LocalizeConfig, localize
+from reloc.localization.pipeline import InitialPoseSetting, LocalizeConfig, localize
 from reloc.localization.sources import open_sample_source
 from reloc.outputs import cpu_model, provenance
 from reloc_io import atomic_output
@@ -46,12 +49,21 @@ def variant(text: str) -> tuple[str, dict]:
     return name, yaml.safe_load(overrides or "{}") or {}
 
 
-def configs(overrides: dict, samples: int) -> LocalizeConfig:
+def configs(overrides: dict, samples: int, seq) -> LocalizeConfig:
     o = dict(overrides)
     use_confidence = o.pop("use_confidence", True)
     use_noise = o.pop("use_measurement_noise", True)
+    start = o.pop("initial_pose_from_truth", None)
+    initial = None
+    if start is not None:  # the first frame with ground truth: a known start, as an operator would give it
+        T = seq.poses_N44[int(np.flatnonzero(seq.has_ground_truth_N)[0])].copy()
+        sigma_m, sigma_deg, off_m, off_deg = (list(start) + [0.0, 0.0])[:4]
+        T[0, 3] += off_m  # an operator's click: off by off_m along world x and off_deg about world z
+        T[:3, :3] = Rotation.from_euler("z", off_deg, degrees=True).as_matrix() @ T[:3, :3]
+        initial = InitialPoseSetting(t_world_cam_m=tuple(T[:3, 3]), quat_xyzw=tuple(
+            Rotation.from_matrix(T[:3, :3]).as_quat()), sigma_trans_m=sigma_m, sigma_rot_deg=sigma_deg)
     return LocalizeConfig(n_samples=samples, filter=FilterConfig(**o), use_confidence=use_confidence,
-                          use_measurement_noise=use_noise)
+                          use_measurement_noise=use_noise, initial_pose=initial)
 
 
 def pooled(rows: list[dict], key: str, frames_key: str) -> float | None:
@@ -97,7 +109,7 @@ def main() -> int:
         samples, model = open_sample_source(args.checkpoint, n=args.samples, seed=r, device="cpu", model=model,
                                             cache=True)  # every variant replays the same frames
         for name, overrides in variants.items():
-            m = localize(seq, samples, updated(configs(overrides, args.samples), seed=r), progress=False).metrics
+            m = localize(seq, samples, updated(configs(overrides, args.samples, seq), seed=r), progress=False).metrics
             per_frame = m.pop("per_frame")
             m["sequence_label"] = label
             m["confidence_mean"] = (float(np.mean([p["confidence"] for p in per_frame]))

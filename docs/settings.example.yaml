@@ -283,6 +283,10 @@ localize:
   realtime: false  # true or false
   # real-time playback speed: > 1 plays faster than recorded
   realtime_speed: 1.0  # a number > 0
+  # seed the filter here at the first frame (null: from the first image's samples)
+  initial_pose: null  # null or a mapping of InitialPoseSetting fields
+  # re-seed at the recording's own initial poses (a bag's /initialpose)
+  use_initial_poses: true  # true or false
 
 # The Rerun recording: what it draws and how large, how often the heavy entities, how its file is guarded.
 recording:

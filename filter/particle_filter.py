@@ -58,7 +58,7 @@ from .evidence import PlaceTrack, belief_support, top_mode
 from .kernels import rotation_errors
 from .measurement import kde_likelihood, logsumexp, sample_modes, top_mode_share
 from .motion import MotionNoise, predict
-from .proposal import draw_from_samples
+from .proposal import draw_from_samples, gaussian_poses
 from .resample import ResampleBackend, ResampleMethod, resample_indexes
 from .se3 import make_T, rotation_angle
 
@@ -364,6 +364,18 @@ class ParticleFilter:
             raise FilterError("initialize: no valid sample (all rows empty or non-finite)")
         N = self.config.n_particles
         R_p, t_p = draw_from_samples(R, t, N, self.rng, *self._spread())
+        self._ps = ParticleSet(R_p, t_p, np.full(N, -math.log(N)))
+        self.w_slow = self.w_fast = None
+        self._last_estimate = None
+        self._place = PlaceTrack()
+
+    def initialize_at(self, T_world_cam_44, covariance_66) -> None:
+        """Seed N particles about a given pose (an initial pose from outside: an operator's estimate, another
+        localizer's), drawn from a Gaussian with ``covariance_66`` in ROS's PoseWithCovariance order (x, y, z,
+        rotation about world X, Y, Z; m^2, rad^2; ``proposal.gaussian_poses``). Forgets the belief, the
+        Augmented-MCL averages and the evidence, as ``initialize`` does."""
+        N = self.config.n_particles
+        R_p, t_p = gaussian_poses(T_world_cam_44, covariance_66, N, self.rng)
         self._ps = ParticleSet(R_p, t_p, np.full(N, -math.log(N)))
         self.w_slow = self.w_fast = None
         self._last_estimate = None

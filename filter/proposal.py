@@ -1,4 +1,5 @@
-"""Proposal samples: perturbing given samples into particles, and the uniform baseline proposal."""
+"""Proposal samples: perturbing given samples into particles, a Gaussian about a given pose (an initial pose),
+and the uniform baseline proposal."""
 
 from __future__ import annotations
 
@@ -23,6 +24,30 @@ def draw_from_samples(R_M33: np.ndarray, t_M3: np.ndarray, n: int, rng: np.rando
     R_xi, t_xi = se3_exp(xi)
     R = R_M33[idx]
     return np.matmul(R, R_xi), t_M3[idx] + np.einsum("nij,nj->ni", R, t_xi)
+
+
+def gaussian_poses(T_world_cam_44: np.ndarray, covariance_66: np.ndarray, n: int,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` poses about ``T_world_cam_44`` drawn from a Gaussian with ``covariance_66`` -> (R (n, 3, 3), t (n, 3)).
+
+    The covariance is ROS's PoseWithCovariance's: (x, y, z, rotation about world X, Y, Z), in the world frame
+    (m^2, rad^2): t = t0 + rho, R = Rot(phi) @ R0 with [rho, phi] ~ N(0, covariance). Zero rows (an operator's
+    "2D Pose Estimate" fixes z, roll and pitch) give particles that agree exactly there. The covariance is
+    symmetrised and negative eigenvalues (rounding) are clipped to 0, so any positive semi-definite one works.
+    """
+    T = np.asarray(T_world_cam_44, dtype=float)
+    C = np.asarray(covariance_66, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise FilterError(f"gaussian_poses: T_world_cam_44: expected a finite (4, 4) pose, got shape {T.shape}")
+    if C.shape != (6, 6) or not np.all(np.isfinite(C)):
+        raise FilterError(f"gaussian_poses: covariance_66: expected a finite (6, 6) matrix, got shape {C.shape}")
+    lam, V = np.linalg.eigh(0.5 * (C + C.T))
+    if lam.min() < -1e-9 * max(1.0, float(lam.max())):
+        raise FilterError(f"gaussian_poses: covariance_66 is not positive semi-definite (eigenvalue {lam.min():.3g})")
+    L = V * np.sqrt(np.clip(lam, 0.0, None))  # C = L @ L.T
+    xi = rng.standard_normal((n, 6)) @ L.T
+    R_phi, _ = se3_exp(np.concatenate([np.zeros((n, 3)), xi[:, 3:]], axis=1))  # rotation part only
+    return np.matmul(R_phi, T[:3, :3]), T[:3, 3] + xi[:, :3]
 
 
 def uniform_poses(n: int, rng: np.random.Generator, lo_3, hi_3, R_base_33: np.ndarray | None = None,

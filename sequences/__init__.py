@@ -7,7 +7,7 @@ does not import every reader and its libraries.
 import importlib
 
 _EXPORTS = {
-    "Frame": "base", "Intrinsics": "base", "Sequence": "base",
+    "Frame": "base", "Intrinsics": "base", "Sequence": "base", "InitialPose": "base",
     "SequenceError": "errors", "FormatError": "errors", "MissingDataError": "errors",
     "UnknownFormatError": "errors",
     "open_sequence": "factory", "detect_format": "factory", "summarize": "factory",

@@ -53,6 +53,25 @@ class Intrinsics:
                           int(d["width"]), int(d["height"]))
 
 
+@dataclass(frozen=True)
+class InitialPose:
+    """A pose given from outside the localizer: an operator's "2D Pose Estimate" in RViz or Foxglove, published
+    on ``/initialpose`` (geometry_msgs/PoseWithCovarianceStamped), or a known start. A localizer re-seeds its
+    belief there when it arrives, as nav2's AMCL does.
+
+    ``covariance_66``: ROS's PoseWithCovariance order, (x, y, z, rotation about world X, Y, Z), in the world
+    frame, m^2 and rad^2.
+    """
+
+    timestamp: float  # s, on the sequence's clock
+    T_world_cam: np.ndarray  # 4x4
+    covariance_66: np.ndarray  # 6x6
+
+    def to_dict(self) -> dict:
+        return {"timestamp": float(self.timestamp), "T_world_cam": np.asarray(self.T_world_cam).tolist(),
+                "covariance_66": np.asarray(self.covariance_66).tolist()}
+
+
 @dataclass
 class Frame:
     """One camera frame with its ground truth and (optionally) odometry."""
@@ -106,6 +125,13 @@ class Sequence(_AbcSequence):
     @property
     def timestamps_N(self) -> np.ndarray:
         raise NotImplementedError
+
+    @property
+    def initial_poses(self) -> tuple[InitialPose, ...]:
+        """Poses given from outside during the recording (a bag's /initialpose), in stamp order; none by default.
+        A view of another sequence (frames cut, spliced) has none of its source's: their stamps may fall
+        anywhere in it."""
+        return ()
 
     @property
     def kidnapped_N(self) -> np.ndarray:

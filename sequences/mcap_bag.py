@@ -8,6 +8,8 @@ right type when a default name is absent):
     /camera/camera_info       sensor_msgs/msg/CameraInfo (k = fx 0 cx 0 fy cy 0 0 1; no distortion)
     /odom                     nav_msgs/msg/Odometry, CUMULATIVE pose of the robot in frame "odom"
     /ground_truth/pose        geometry_msgs/msg/PoseStamped, T_world_cam in frame "world"
+    /initialpose              geometry_msgs/msg/PoseWithCovarianceStamped, optional: poses an operator gave
+                              (RViz / Foxglove "2D Pose Estimate"), of the base in frame "map" (or "world")
     /camera/depth/image_raw   sensor_msgs/msg/Image (16UC1 mm or 32FC1 m), optional, registered to the
                               colour image (same size); no fallback by type (raw colour images share it):
                               the topic named by ``depth_topic``, else the one of ``DEPTH_TOPICS`` present
@@ -34,6 +36,10 @@ the bracketing messages, each at most ``max_time_gap_s`` away; at the ends the n
   the first whose ``T_prev_cur`` is None, and ``info()`` gives their times. A bag without an odometry topic
   gets odometry derived from ground truth plus noise, as the datasets do, between consecutive frames that
   have ground truth (the same ``odometry_from`` rule across frames without); a bag with neither has none.
+- Initial poses (``initial_poses``): every /initialpose message, at its stamp, moved to the camera by
+  ``T_base_cam`` with its covariance; a localizer re-seeds there when the message comes, as AMCL does. No
+  fallback by type: /amcl_pose, a localizer's own estimate, has the same type. ``initial_pose_topic=""``
+  ignores them.
 - Depth is not interpolated: each frame gets the depth message nearest its stamp, if one is at most
   ``depth_max_gap_s`` away, else ``depth_m = None``; depth pixels are converted only when a frame is loaded.
 - Damaged files (a recorder that lost power, a bad disk) are read as far as they are readable: the file is
@@ -42,7 +48,8 @@ the bracketing messages, each at most ``max_time_gap_s`` away; at the ends the n
   were read; a chunk that fails its CRC or does not decompress is skipped with one ``CorruptChunkWarning``
   naming its byte offset and the messages lost. ``info()["damage"]`` repeats both.
 
-Writing (``write_mcap``): per frame a CameraInfo, an image, (when the frame has ground truth) a PoseStamped,
+Writing (``write_mcap``): the sequence's initial poses (or those passed) on /initialpose, frame "map"; per
+frame a CameraInfo, an image, (when the frame has ground truth) a PoseStamped,
 (once some frame has odometry) an Odometry and (when it has ``depth_m``) a depth Image, all stamped
 ``round(timestamp * 1e9)`` ns. Things ROS has no message for go in an MCAP metadata record named
 "cvae-reloc" (name, kidnapped frames, odometry gaps and the frames an increment starts from after one,
@@ -96,7 +103,7 @@ from ._common import (
     pack_modes,
     unpack_modes,
 )
-from .base import Frame, Intrinsics, Sequence, ground_truth_summary
+from .base import Frame, InitialPose, Intrinsics, Sequence, ground_truth_summary
 from .errors import FormatError, MissingDataError, SequenceError
 from .geometry import check_pose, check_quat, invert_T, make_T
 from .odometry import OdometryNoise, odometry_from_poses
@@ -109,7 +116,9 @@ except ImportError:  # pragma: no cover - then a zstd chunk is an unsupported co
 META_NAME = "cvae-reloc"
 META_VERSION = "1"
 MODES_ATTACHMENT = "true_modes.npz"
-WORLD_FRAME, ODOM_FRAME, CAMERA_FRAME = "world", "odom", "camera"
+WORLD_FRAME, ODOM_FRAME, CAMERA_FRAME, MAP_FRAME = "world", "odom", "camera", "map"
+# The frames an initial pose may be given in: the model's world, which a localizer publishes as "map".
+INITIAL_POSE_FRAMES = (MAP_FRAME, WORLD_FRAME, "")
 
 # ---- ROS 2 message definitions (Humble/Jazzy), concatenated as rosbag2 writes them ----------------------
 SEP = "=" * 80
@@ -185,6 +194,7 @@ class McapTopics:
     odometry: str = "/odom"
     ground_truth: str = "/ground_truth/pose"
     depth: str = "/camera/depth/image_raw"
+    initial_pose: str = "/initialpose"
 
 
 COMPRESSED_TOPIC, RAW_TOPIC = "/camera/image/compressed", "/camera/image_raw"
@@ -295,9 +305,11 @@ def _depth_msg(depth_m, image_shape: tuple, encoding: str, header: dict, where: 
 
 def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = None,
                image_format: str = "jpeg", jpeg_quality: int = 95, depth_encoding: str = "16UC1",
-               metadata: dict | None = None, progress: bool = True, overwrite: bool = False) -> Path:
+               metadata: dict | None = None, progress: bool = True, overwrite: bool = False,
+               initial_poses: tuple[InitialPose, ...] | None = None) -> Path:
     """Write ``seq`` as a ROS 2 MCAP bag at ``path`` (atomically); returns ``path``.
 
+    ``initial_poses``: poses given from outside, written on ``topics.initial_pose`` (None: the sequence's own).
     ``image_format``: "jpeg" (lossy, ``jpeg_quality``), "png" (lossless) or "raw" (sensor_msgs/Image rgb8).
     Frames with ``depth_m`` also get a depth Image on ``topics.depth``: ``depth_encoding`` "16UC1"
     (millimetres, rounded; 0 = none) or "32FC1" (metres; NaN = none).
@@ -332,6 +344,19 @@ def write_mcap(seq: Sequence, path: str | Path, *, topics: McapTopics | None = N
         image_type = "sensor_msgs/Image" if image_format == "raw" else "sensor_msgs/CompressedImage"
         schemas = {t: writer.register_msgdef(full_name(t), ros2msg_schema(t)) for t in (
             image_type, "sensor_msgs/CameraInfo", "nav_msgs/Odometry")}
+        given = seq.initial_poses if initial_poses is None else tuple(initial_poses)
+        if given:
+            pose_type = "geometry_msgs/PoseWithCovarianceStamped"
+            schemas[pose_type] = writer.register_msgdef(full_name(pose_type), ros2msg_schema(pose_type))
+            for k, p in enumerate(given):
+                if not (np.isfinite(p.timestamp) and p.timestamp >= 0):
+                    raise SequenceError(f"{path}: initial pose {k}: timestamp {p.timestamp} s, expected >= 0")
+                ns_p = int(round(float(p.timestamp) * 1e9))
+                cov = np.asarray(p.covariance_66, dtype=float)
+                writer.write_message(topics.initial_pose, schemas[pose_type], {
+                    "header": {"stamp": _stamp(ns_p), "frame_id": MAP_FRAME},
+                    "pose": {"pose": _pose_msg(np.asarray(p.T_world_cam, dtype=float)),
+                             "covariance": [float(v) for v in cov.reshape(36)]}}, log_time=ns_p)
         for i, frame in enumerate(tqdm(seq, total=n, desc=f"writing {path.name}", unit="frame",
                                        disable=not progress)):
             check_image(frame.image, intr, f"{seq.name} frame {i}")
@@ -823,7 +848,8 @@ class McapSequence(Sequence):
     odometry. ``T_base_cam``: the camera's pose in the frame that odometry and ground truth describe.
     ``depth_topic``: a sensor_msgs/Image depth topic registered to the colour image (None: the one of
     ``DEPTH_TOPICS`` present, if exactly one; "": no depth); ``depth_max_gap_s``: how far from a frame's stamp
-    its depth message may be.
+    its depth message may be. ``initial_pose_topic``: poses given from outside (None: /initialpose where
+    present; "": none read).
     """
 
     format = "mcap"
@@ -832,7 +858,7 @@ class McapSequence(Sequence):
                  odometry_topic: str | None = None, ground_truth_topic: str | None = None,
                  intrinsics: Intrinsics | None = None, max_time_gap_s: float = 0.1,
                  T_base_cam: np.ndarray | None = None, depth_topic: str | None = None,
-                 depth_max_gap_s: float = 0.05,
+                 depth_max_gap_s: float = 0.05, initial_pose_topic: str | None = None,
                  odometry_noise: OdometryNoise | None = DEFAULT_ODOMETRY_NOISE, odometry_seed: int = 0):
         path = Path(path)
         if path.is_dir() and is_mcap(path):
@@ -842,6 +868,9 @@ class McapSequence(Sequence):
             raise MissingDataError(f"{path}: no such MCAP file")
         max_time_gap_s = checked_option(path, "max_time_gap_s", max_time_gap_s, float, lo=0, lo_open=True)
         depth_max_gap_s = checked_option(path, "depth_max_gap_s", depth_max_gap_s, float, lo=0)
+        if initial_pose_topic is not None and not isinstance(initial_pose_topic, str):
+            raise OptionError(f"{path}: option initial_pose_topic: expected a topic name, or '' for none, "
+                              f"got {initial_pose_topic!r}")
         if depth_topic is not None and not isinstance(depth_topic, str):
             raise OptionError(f"{path}: option depth_topic: expected a topic name, or '' for no depth, "
                               f"got {depth_topic!r}")
@@ -859,9 +888,11 @@ class McapSequence(Sequence):
             meta = self._meta = dict(bag.metadata.get(META_NAME, {}))
             self._resolve_topics(image_topic, camera_info_topic, odometry_topic, ground_truth_topic, depth_topic,
                                  intrinsics is None)
+            self.initial_pose_topic = self._resolve_initial_pose(initial_pose_topic)
             scan = {t for t in (self.image_topic, self.ground_truth_topic, self.camera_info_topic,
-                                self.odometry_topic, self.depth_topic) if t}
+                                self.odometry_topic, self.depth_topic, self.initial_pose_topic) if t}
             images, depth, gt, odo, info_msg = [], [], [], [], None  # images, depth: (loc, log time, stamp)
+            given = []  # initial poses: (stamp, log time, T_world_base, covariance)
             self._depth_encoding = None
             for channel, message, loc in bag.scan(stream, scan):
                 t = channel.topic
@@ -876,6 +907,8 @@ class McapSequence(Sequence):
                 elif t == self.odometry_topic:
                     odo.append((_header_ns(msg.header), message.log_time,
                                 _T_from_pose_msg(msg.pose.pose, path, f"{t}[{len(odo)}].pose.pose")))
+                elif t == self.initial_pose_topic:
+                    given.append(self._initial_pose(msg, message.log_time, f"{t}[{len(given)}]"))
                 elif t == self.depth_topic:
                     # Only where and when: the pixels are converted when a frame is loaded.
                     depth.append((loc, message.log_time, _header_ns(msg.header)))
@@ -920,6 +953,7 @@ class McapSequence(Sequence):
         self._modes = self._read_modes(n_written)[:n] if fits else [None] * n
         self.depth_max_gap_s = depth_max_gap_s
         self._depth_locs = self._pair_depth(depth, round(depth_max_gap_s * 1e9))
+        self._initial_poses = self._initial_poses_at_camera(given, T_base_cam)
         self.name = meta.get("name") or path.stem
         try:  # a synthetic scene's evaluation protocol, where the bag was written from one
             self.recall_gamma = float(meta["recall_gamma"]) if "recall_gamma" in meta else None
@@ -1058,6 +1092,56 @@ class McapSequence(Sequence):
         what = "several" if candidates else "no"
         raise MissingDataError(f"{self.path}: {what} {role} topic of type {' or '.join(types)} "
                                f"({', '.join(candidates) or 'none found'}); topics: {self._topic_list()}")
+
+    def _resolve_initial_pose(self, explicit: str | None) -> str | None:
+        """The initial-pose topic: the one named ("" for none), else the default where present. No fallback by
+        type: a localizer's own estimate (/amcl_pose) is a PoseWithCovarianceStamped too."""
+        if explicit == "":
+            return None
+        types = ("geometry_msgs/PoseWithCovarianceStamped",)
+        if explicit is not None:
+            return self._explicit("initial pose", explicit, types)
+        default = McapTopics().initial_pose
+        return default if self._channels.get(default) in types else None
+
+    def _initial_pose(self, msg, log_time: int, field: str) -> tuple[int, np.ndarray, np.ndarray]:
+        """(stamp ns, T_world_base, covariance) of one /initialpose message, checked."""
+        frame_id = str(msg.header.frame_id).lstrip("/")
+        if frame_id not in INITIAL_POSE_FRAMES:
+            raise FormatError(self.path, f"frame_id {msg.header.frame_id!r}: an initial pose must be given in the "
+                              f"map the model was trained in ({', '.join(repr(f) for f in INITIAL_POSE_FRAMES)})",
+                              field=f"{field}.header.frame_id")
+        T = _T_from_pose_msg(msg.pose.pose, self.path, f"{field}.pose.pose")
+        cov = np.asarray(msg.pose.covariance, dtype=float)
+        if cov.shape != (36,) or not np.all(np.isfinite(cov)):
+            raise FormatError(self.path, "expected 36 finite numbers", field=f"{field}.pose.covariance")
+        cov = cov.reshape(6, 6)
+        lam = np.linalg.eigvalsh(0.5 * (cov + cov.T))
+        if lam.min() < -1e-9 * max(1.0, float(lam.max())):
+            raise FormatError(self.path, f"not positive semi-definite (eigenvalue {lam.min():.3g})",
+                              field=f"{field}.pose.covariance")
+        return _header_ns(msg.header) or log_time, T, cov
+
+    @staticmethod
+    def _initial_poses_at_camera(given: list, T_base_cam: np.ndarray | None) -> tuple[InitialPose, ...]:
+        """The base poses moved to the camera, T_world_cam = T_world_base @ T_base_cam, in stamp order. A
+        rotation phi of the base about world axes moves the camera by phi x (R_world_base t_base_cam): the
+        covariance is carried through that Jacobian."""
+        out = []
+        for ns, T_base, cov in sorted(given, key=lambda g: g[0]):
+            if T_base_cam is not None:
+                a = T_base[:3, :3] @ T_base_cam[:3, 3]
+                J = np.eye(6)
+                J[:3, 3:] = -np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+                T_cam, cov = T_base @ T_base_cam, J @ cov @ J.T
+            else:
+                T_cam = T_base
+            out.append(InitialPose(ns / 1e9, T_cam, cov))
+        return tuple(out)
+
+    @property
+    def initial_poses(self) -> tuple[InitialPose, ...]:
+        return self._initial_poses
 
     def _resolve_depth(self, explicit: str | None, written: str | None) -> str | None:
         """The depth topic: the one named ("" for none), else the one we wrote, else the one of DEPTH_TOPICS.
@@ -1249,6 +1333,10 @@ class McapSequence(Sequence):
                "camera_info_topic": self.camera_info_topic,
                "odometry_topic": self.odometry_topic, "odometry": self.odometry_source, "odometry_gaps": gaps,
                "depth_topic": self.depth_topic or "none",
+               "initial_pose_topic": self.initial_pose_topic or "none",
+               "initial_poses": [{"seconds": round(p.timestamp, 3),
+                                  "position_m": [round(float(v), 3) for v in p.T_world_cam[:3, 3]]}
+                                 for p in self._initial_poses],
                "kidnapped_frames": np.flatnonzero(self._kidnapped).tolist()}
         if self.depth_topic:
             out["depth_encoding"] = self._depth_encoding or "none (no messages)"

@@ -49,6 +49,10 @@ class WithoutGroundTruth(SequenceView):
         return self.src.kidnapped_N
 
     @property
+    def initial_poses(self):  # an operator's input is not ground truth: kept, at the source's own stamps
+        return self.src.initial_poses
+
+    @property
     def odometry_gaps(self) -> list[tuple[int, int]]:
         return self.src.odometry_gaps
 

@@ -64,6 +64,15 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    "(real recordings carry no kidnap flag; 0: off)")
     p.add_argument("--kidnap-jump-deg", type=nonnegative_float, default=30.0, metavar="DEG",
                    help="the same for rotation (either triggers)")
+    p.add_argument("--initial-pose", type=float, nargs=7, default=None, metavar=("X", "Y", "Z", "QX", "QY", "QZ", "QW"),
+                   help="a known start: the camera's pose in the model's world at the first frame (position in m, "
+                        "quaternion x y z w); the filter is seeded there instead of from the first image. A bag's "
+                        "own /initialpose messages (an operator's \"2D Pose Estimate\") re-seed it when they come")
+    p.add_argument("--initial-pose-sigma", type=nonnegative_float, nargs=2, default=None, metavar=("M", "DEG"),
+                   help="with --initial-pose: its spread, position std (m) and orientation std (degrees) per axis "
+                        "(default 0.1 5)")
+    p.add_argument("--ignore-initial-poses", action="store_true",
+                   help="do not re-seed at the recording's own initial poses (a bag's /initialpose)")
     p.add_argument("--realtime", action="store_true",
                    help="play the sequence at its own timestamps, as a robot's camera delivers it: the filter takes "
                         "the newest frame; frames that arrive while it is busy are dropped (counted; their odometry "
@@ -91,6 +100,8 @@ def run(args) -> int:
         raise InputError("--bag-with-input and --bag-name go with --bag OUT.mcap")
     if args.realtime_speed != 1.0 and not args.realtime:
         raise InputError("--realtime-speed goes with --realtime")
+    if args.initial_pose_sigma is not None and args.initial_pose is None:
+        raise InputError("--initial-pose-sigma goes with --initial-pose")
     if args.bag_with_input and not _is_mcap_spec(args.sequence):
         raise InputError(f"--bag-with-input: --sequence {args.sequence} is not an MCAP bag (nothing to copy)")
     outputs = output_set(args, {"--rrd": args.rrd, "--json": args.json, "--json (config)": config_path_of(args.json),
@@ -126,6 +137,16 @@ def _bag_writer(args, outputs, seq):
     return writer
 
 
+def _initial_pose(args):
+    """--initial-pose (and its sigma) as the setting, or None."""
+    from reloc.localization.pipeline import InitialPoseSetting
+
+    if args.initial_pose is None:
+        return None
+    sigma = dict(zip(("sigma_trans_m", "sigma_rot_deg"), args.initial_pose_sigma or (), strict=False))
+    return InitialPoseSetting(t_world_cam_m=args.initial_pose[:3], quat_xyzw=args.initial_pose[3:], **sigma)
+
+
 def _run(args, fcfg, outputs) -> dict:
     from reloc.cli.args import check_filter_resources
     from reloc.cli.recording_args import recording_config_from_args
@@ -138,7 +159,8 @@ def _run(args, fcfg, outputs) -> dict:
     cfg = LocalizeConfig(n_samples=args.samples, proposal=args.proposal, seed=args.seed,
                          importance_factor=args.importance_factor, filter=fcfg, kidnap_jump_m=args.kidnap_jump_m,
                          kidnap_jump_deg=args.kidnap_jump_deg, realtime=args.realtime,
-                         realtime_speed=args.realtime_speed)
+                         realtime_speed=args.realtime_speed, initial_pose=_initial_pose(args),
+                         use_initial_poses=not args.ignore_initial_poses)
     samples, _ = open_sample_source(args.checkpoint, n=args.samples, seed=args.seed, device=args.device,
                                     precision=args.precision, importance_factor=cfg.importance_factor)
     cfg.importance_factor = getattr(samples, "importance_factor", 1)  # the setting used, in the outputs
@@ -184,6 +206,8 @@ def print_summary(m: dict) -> None:
     rows += [
         ("frames without odometry", str(m["frames_without_odometry"])),
         ("re-injections (frames)", str(len(m["reinjections"]))),
+        *([("seeded at a given initial pose (frames)", ", ".join(str(s["frame"]) for s in m["initial_poses_applied"]))]
+          if m.get("initial_poses_applied") else []),
         ("re-injection held back (frames, longest run)",
          f"{m['injection_held_back_frames']}, {m['longest_held_back_run']}"),
         ("ms per frame", fmt(1e3 * m["seconds_per_frame"], ".1f")),

@@ -19,11 +19,11 @@ from array import array
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar, Literal, Protocol
+from typing import Annotated, ClassVar, Literal, Protocol
 
 import numpy as np
 import torch
-from pydantic import ConfigDict, Field
+from pydantic import ConfigDict, Field, field_validator
 from tqdm import tqdm
 
 from filter import FilterConfig, ParticleFilter, uniform_poses
@@ -36,12 +36,65 @@ from reloc.outputs import provenance, write_json
 from reloc.visualization.recording_content import FrameLog
 from reloc.visualization.recording_lifecycle import NullRecorder
 from reloc_io import OutputSet
-from sequences.base import Frame, Sequence
+from reloc_io.settings import Noun
+from sequences.base import Frame, InitialPose, Sequence
 from sequences.tum import write_tum
 
 Proposal = Literal["cvae", "uniform"]
 PROPOSALS = typing.get_args(Proposal)
 MAX_KIDNAP_SNAPSHOTS = 32  # particle snapshots kept at flagged kidnappings (the figure draws at most 4 in all)
+
+
+class InitialPoseSetting(RelocSettings):
+    """A known start, given as a setting (``reloc localize --initial-pose``): the camera's pose in the model's
+    world at the first frame, with an isotropic spread (an operator's estimate, a docking station's pose)."""
+
+    model_config = ConfigDict(frozen=False, validate_assignment=True)
+    settings_where: ClassVar[str] = "localize config initial_pose"
+
+    t_world_cam_m: Annotated[tuple[float, float, float], Noun("three finite numbers x, y, z")] = Field(
+        description="the camera's position in the world, m")
+    quat_xyzw: Annotated[tuple[float, float, float, float], Noun("a non-zero quaternion x, y, z, w")] = Field(
+        description="its orientation (x, y, z, w; normalised here)")
+    sigma_trans_m: float = Field(0.1, ge=0, allow_inf_nan=False, description="std of the position, per axis, m")
+    sigma_rot_deg: float = Field(5.0, ge=0, allow_inf_nan=False, description="std of the orientation, per axis, "
+                                 "degrees")
+
+    @field_validator("t_world_cam_m", "quat_xyzw", mode="before")
+    @classmethod
+    def _numbers(cls, v):  # a list (JSON, YAML, argparse) or an array: its numbers, as the tuple declared
+        if isinstance(v, list | tuple | np.ndarray):
+            try:
+                return tuple(float(x) for x in v)
+            except (TypeError, ValueError):
+                return v
+        return v
+
+    @field_validator("t_world_cam_m", "quat_xyzw")
+    @classmethod
+    def _finite(cls, v: tuple) -> tuple:
+        if not all(np.isfinite(v)):
+            raise ValueError(f"expected finite numbers, got {list(v)}")
+        return v
+
+    @field_validator("quat_xyzw")
+    @classmethod
+    def _unit(cls, q: tuple) -> tuple:
+        norm = float(np.linalg.norm(q))
+        if norm < 1e-6:
+            raise ValueError(f"expected a non-zero quaternion, got {list(q)}")
+        return tuple(float(v) / norm for v in q)
+
+    def initial_pose(self) -> InitialPose:
+        """As a sequence's initial pose, at the start (timestamp -inf: applied at the first frame)."""
+        from scipy.spatial.transform import Rotation
+
+        q = np.asarray(self.quat_xyzw, dtype=float)
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat(q).as_matrix()
+        T[:3, 3] = self.t_world_cam_m
+        var = [self.sigma_trans_m ** 2] * 3 + [np.radians(self.sigma_rot_deg) ** 2] * 3
+        return InitialPose(-np.inf, T, np.diag(var))
 
 
 class LocalizeConfig(RelocSettings):
@@ -85,6 +138,14 @@ class LocalizeConfig(RelocSettings):
                            "come while the filter is busy")
     realtime_speed: float = Field(1.0, gt=0, allow_inf_nan=False, description="real-time playback speed: > 1 "
                                   "plays faster than recorded")
+    # A known start (the filter is seeded there, not from the first image's samples), and the poses a recording
+    # was given from outside while it ran (a bag's /initialpose: an operator's "2D Pose Estimate"), each
+    # re-seeding the filter at the first frame stamped at or after it, as nav2's AMCL does. A filter that knows
+    # where it starts is judged against the odometry from that same start.
+    initial_pose: InitialPoseSetting | None = Field(None, description="seed the filter here at the first frame "
+                                                    "(null: from the first image's samples)")
+    use_initial_poses: bool = Field(True, description="re-seed at the recording's own initial poses (a bag's "
+                                    "/initialpose)")
 
     def filter_config(self) -> FilterConfig:
         cfg = self.filter
@@ -456,6 +517,11 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
     # Before the first frame, as a robot's localizer starts before its camera does: the first frame's latency is
     # then the frame's own, not the model's or the kernels' start-up.
     startup_s = warm_up(samples, fcfg)
+    # Poses given from outside, oldest first: each re-seeds the filter at the first frame stamped at or after it.
+    given = ([cfg.initial_pose.initial_pose()] if cfg.initial_pose is not None else []) + \
+        (list(seq.initial_poses) if cfg.use_initial_poses else [])
+    given.sort(key=lambda g: g.timestamp)
+    seeded_at: list[dict] = []
     player = RealtimePlayer(seq, n, speed=cfg.realtime_speed) if cfg.realtime else contextlib.nullcontext()
     bar = tqdm(total=n, desc=f"localize {seq.name}", unit="frame", disable=not progress)
     with player, bar:
@@ -481,7 +547,18 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
                 frame_events.append(f"kidnapped (found: the ground truth moved {jump[0]:.2f} m / {jump[1]:.0f} deg "
                                     "more than the odometry)")
             dt = float(frame.timestamp - stamps[prev]) if prev is not None else None
-            if not pf.initialized:
+            arrived = [g for g in given if g.timestamp <= frame.timestamp]
+            if arrived:
+                given = given[len(arrived):]
+                g = arrived[-1]  # the newest supersedes the others
+                pf.initialize_at(g.T_world_cam, g.covariance_66)
+                seeded_at.append({"frame": i, "given_at_s": None if not np.isfinite(g.timestamp)
+                                  else float(g.timestamp)})
+                frame_events.append(f"seeded {fcfg.n_particles} particles at the initial pose "
+                                    + ("given at the start" if not np.isfinite(g.timestamp)
+                                       else f"given at {g.timestamp:.3f} s"))
+                odo = np.eye(4)  # the pose given is this frame's: the step only diffuses by the motion floor
+            elif not pf.initialized:
                 pf.initialize(*((R_s, t_s) if cfg.proposal == "cvae" else uniform(fcfg.n_particles)))
                 frame_events.append(f"seeded {fcfg.n_particles} particles from the {cfg.proposal} proposal")
                 odo = None
@@ -604,6 +681,7 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         # means the filter wanted to relocalise and no view was unambiguous enough (FilterConfig).
         "injection_held_back_frames": held_back_frames,
         "longest_held_back_run": longest_held,
+        "initial_poses_applied": seeded_at,  # frames re-seeded at a pose given from outside
     }
     if cfg.realtime:
         metrics["realtime"] = realtime_report(player, latency_N[processed], busy, n_done)

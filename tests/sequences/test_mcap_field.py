@@ -457,3 +457,66 @@ def test_schemas_and_channels_repeated_in_every_chunk_without_a_summary(tmp_path
         for a, b in zip(McapSequence(sound), seq, strict=True):
             _frames_equal(a, b)
         _frames_equal(seq[7], McapSequence(sound)[7])
+
+
+# ---- poses given from outside: /initialpose ----------------------------------------------------------------
+def _initial_pose_event(t, T, cov, frame_id="map", topic="/initialpose"):
+    return (t, topic, "geometry_msgs/PoseWithCovarianceStamped", {
+        "header": {"stamp": _stamp(t)[0], "frame_id": frame_id},
+        "pose": {"pose": _pose(T), "covariance": list(np.asarray(cov, float).ravel())}})
+
+
+def test_initial_poses_are_read_at_their_stamps_and_moved_to_the_camera(tmp_path):
+    """An operator's "2D Pose Estimate" of the base (x, y, yaw) before the run and another one during it; the
+    camera sits 1 m ahead of the base, so the base's yaw spread moves the camera sideways (its y)."""
+    yaw_var = 0.02
+    cov = np.zeros((6, 6))
+    cov[0, 0], cov[1, 1], cov[5, 5] = 0.25, 0.25, yaw_var
+    T_base = make_T(np.eye(3), [2.0, 1.0, 0.0])
+    T_base_cam = make_T(np.eye(3), [1.0, 0.0, 0.0])
+    events = robot_events(6) + [_initial_pose_event(T0 - 0.5, T_base, cov),
+                                _initial_pose_event(frame_time(3) + 0.001, T_base @ T_base_cam, cov),
+                                _initial_pose_event(frame_time(1), np.eye(4), np.eye(6), topic="/amcl_pose")]
+    seq = McapSequence(write_bag(tmp_path / "op.mcap", sorted(events, key=lambda e: e[0])), T_base_cam=T_base_cam)
+    assert seq.initial_pose_topic == "/initialpose"  # /amcl_pose, a localizer's own estimate, is not one
+    first, second = seq.initial_poses
+    assert first.timestamp == pytest.approx(T0 - 0.5) and second.timestamp == pytest.approx(frame_time(3) + 0.001)
+    assert np.allclose(first.T_world_cam, T_base @ T_base_cam)
+    c = first.covariance_66
+    assert c[1, 1] == pytest.approx(0.25 + yaw_var) and c[1, 5] == pytest.approx(yaw_var)  # phi_z x (1, 0, 0)
+    assert c[0, 0] == pytest.approx(0.25) and c[2, 2] == 0.0 and c[5, 5] == pytest.approx(yaw_var)
+    assert [p["seconds"] for p in seq.info()["initial_poses"]] == [round(T0 - 0.5, 3), round(frame_time(3) + 0.001, 3)]
+    assert McapSequence(tmp_path / "op.mcap", initial_pose_topic="").initial_poses == ()
+
+
+@pytest.mark.parametrize("frame_id, cov, field", [
+    ("odom", np.eye(6) * 0.1, r"/initialpose\[0\]\.header\.frame_id"),
+    ("map", -np.eye(6), r"/initialpose\[0\]\.pose\.covariance")])
+def test_a_bad_initial_pose_names_its_field(tmp_path, frame_id, cov, field):
+    events = robot_events(3) + [_initial_pose_event(T0, np.eye(4), cov, frame_id=frame_id)]
+    bag = write_bag(tmp_path / "bad.mcap", sorted(events, key=lambda e: e[0]))
+    with pytest.raises(FormatError, match=field):
+        McapSequence(bag)
+
+
+def test_written_initial_poses_read_back_by_rosbags_and_by_us(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    from sequences.base import InitialPose
+
+    given = (InitialPose(frame_time(0), T_world(frame_time(0)), np.diag([0.01, 0.01, 0.0, 0.0, 0.0, 0.004])),
+             InitialPose(frame_time(4), T_world(frame_time(4)), np.diag([0.04] * 3 + [0.01] * 3)))
+    path = write_mcap(MemorySequence(_memory_frames(6, lambda k: True)), tmp_path / "w.mcap", progress=False,
+                      initial_poses=given)
+    with AnyReader([path]) as reader:
+        got = [(c.msgtype, t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages()
+               if c.topic == "/initialpose"]
+    assert [g[0] for g in got] == ["geometry_msgs/msg/PoseWithCovarianceStamped"] * 2
+    for (_, log_time, msg), p in zip(got, given, strict=True):
+        assert msg.header.frame_id == "map" and log_time == _stamp(p.timestamp)[1]
+        o, q = msg.pose.pose.orientation, msg.pose.pose.position
+        T = make_T(Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix(), [q.x, q.y, q.z])
+        assert np.allclose(T, p.T_world_cam) and np.allclose(np.reshape(msg.pose.covariance, (6, 6)), p.covariance_66)
+    back = McapSequence(path).initial_poses
+    assert [b.timestamp for b in back] == pytest.approx([p.timestamp for p in given])
+    assert all(np.allclose(b.T_world_cam, p.T_world_cam) for b, p in zip(back, given, strict=True))
