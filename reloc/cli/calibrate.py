@@ -17,7 +17,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                                    "and store in a copy of the checkpoint how far a familiar view's feature lies "
                                    "from the rest: the per-frame confidence that `localize` tempers each frame by.")
     p.add_argument("--checkpoint", required=True, type=Path)
-    p.add_argument("--data", required=True, help="the training data (a spec, as for train; synthetic: its renders)")
+    p.add_argument("--data", required=True, nargs="+", metavar="SPEC",
+                   help="the training data (one or more specs, as for train; synthetic: its renders)")
     p.add_argument("--heldout", nargs="+", metavar="SPEC",
                    help="stretches of recordings with ground truth the model was NOT trained on (one spec "
                         "each, e.g. 'seq-01?frames=200:250', 'synthetic:ceiling?frames=100&seed=500'): the filter's "
@@ -39,12 +40,14 @@ def run(args) -> int:
     from reloc.inference.confidence import calibrate, sequence_features
     from reloc.models.checkpoint import load_checkpoint, write_with_confidence
 
-    inputs = {"--checkpoint": args.checkpoint, "--data": args.data}
+    inputs = {"--checkpoint": args.checkpoint}
+    inputs.update({f"--data {spec}": spec for spec in args.data})
     inputs.update({f"--heldout {spec}": spec for spec in args.heldout or []})
     outputs = output_set(args, {"--out": args.out}, inputs)
     model = load_checkpoint(args.checkpoint, resolve_device(args.device))
-    seq = open_eval_data(args.data)  # a synthetic scene gives held-out renders with their poses
-    feats, poses = sequence_features(model, seq, max_frames=args.frames)
+    # Each spec's frames in path order, one after the other (a synthetic scene gives renders with their poses).
+    parts = [sequence_features(model, open_eval_data(spec), max_frames=args.frames) for spec in args.data]
+    feats, poses = np.concatenate([f for f, _ in parts]), np.concatenate([p for _, p in parts])
     familiarity = calibrate(feats, poses_N44=poses, seed=args.seed)
     noise = None
     if args.heldout:
@@ -58,8 +61,8 @@ def run(args) -> int:
                               measurement_noise=noise)
         outputs.commit()
     d = familiarity.heldback_sorted_H
-    print(f"wrote {args.out}: confidence calibrated on {len(feats)} frames of {args.data} ({len(d)} held back; "
-          f"their distance median {np.median(d):.4f}, 90th percentile {np.quantile(d, 0.9):.4f})")
+    print(f"wrote {args.out}: confidence calibrated on {len(feats)} frames of {', '.join(args.data)} "
+          f"({len(d)} held back; their distance median {np.median(d):.4f}, 90th percentile {np.quantile(d, 0.9):.4f})")
     if noise is not None:
         print(f"measurement noise: {noise.summary()}")
     return 0

@@ -45,6 +45,16 @@ def test_round_trip_and_bad_input():
         calibrate(path_features(n=5))
 
 
+def test_calibrate_takes_training_data_of_several_specs(tmp_path, capsys):
+    # A model trained on two stretches of one recording (the stretch between them held out) is calibrated on both.
+    out = tmp_path / "two.pt"
+    rc = main(["calibrate", "--checkpoint", DEMO, "--data", "synthetic:ceiling?n=30&seed=5",
+               "synthetic:ceiling?n=30&seed=6", "--out", str(out), "--device", "cpu"])
+    assert rc == 0 and "60 frames of synthetic:ceiling?n=30&seed=5, synthetic:ceiling?n=30&seed=6" in \
+        capsys.readouterr().out
+    assert load_checkpoint(out).familiarity.bank_KF.shape[0] == 48
+
+
 def test_calibrate_command_stores_it_and_export_keeps_it(tmp_path, capsys):
     out = tmp_path / "calibrated.pt"
     rc = main(["calibrate", "--checkpoint", DEMO, "--data", "synthetic:ceiling?n=60&seed=5", "--out", str(out),
