@@ -21,6 +21,14 @@ was not trained on):
 Applied to a filter (``apply``): the kernel is widened to the calibrated width (never narrowed below the
 filter's own, which also smooths a finite sample set), and the likelihood power is lowered to 1 / tau where that
 is below the filter's (never raised). A model measured as exact leaves the filter as configured.
+
+A measurement weakened that way cannot relocalize a kidnapped robot by Augmented MCL: one frame's likelihood,
+raised to 1 / tau, hardly drops when the robot is carried away, so the averages never part. Where the power was
+lowered and the filter does not configure the evidence rule itself (``injection_evidence_frames`` 0), the rule
+runs besides Augmented MCL (filter/evidence.py): particles are injected where the proposal has named one place,
+moved by the odometry, on ``EVIDENCE_FRAMES`` consecutive frames, farther from the belief than
+``EVIDENCE_GATE_ERRORS`` times the model's measured median error (at least ``EVIDENCE_GATE_MIN_M``): a place
+nearer than the model's own error is no evidence of a kidnapping (archive: initial-pose).
 """
 
 from __future__ import annotations
@@ -34,6 +42,10 @@ from reloc.errors import InputError
 from reloc_io.settings import updated
 
 _TRANS_GRID_M = np.geomspace(0.01, 2.0, 48)
+# The evidence rule of a weakened measurement (module doc): chosen on the shared kitchen's bags (archive:
+# initial-pose); 3 frames and 0.5 m are the rule's tuned values there (archive: filter-evidence).
+EVIDENCE_FRAMES, EVIDENCE_INJECTION = 3, 0.5
+EVIDENCE_GATE_MIN_M, EVIDENCE_GATE_ERRORS = 0.5, 2.0
 _ROT_GRID_DEG = np.geomspace(0.5, 45.0, 40)
 
 
@@ -58,10 +70,17 @@ class MeasurementNoise:
                                     ("frames", int), ("stretches", int), ("median_error_m", float))})
 
     def apply(self, cfg):
-        """``cfg`` (a filter.FilterConfig) with its kernel widened and its likelihood tempered to this noise."""
-        return updated(cfg, bandwidth_trans_m=max(cfg.bandwidth_trans_m, self.trans_m),
-                       bandwidth_rot_deg=max(cfg.bandwidth_rot_deg, self.rot_deg),
-                       likelihood_power=min(cfg.likelihood_power, 1.0 / max(1.0, self.correlation_frames)))
+        """``cfg`` (a filter.FilterConfig) with its kernel widened and its likelihood tempered to this noise, and
+        where that weakened it, the evidence rule besides Augmented MCL (module doc)."""
+        power = 1.0 / max(1.0, self.correlation_frames)
+        out = updated(cfg, bandwidth_trans_m=max(cfg.bandwidth_trans_m, self.trans_m),
+                      bandwidth_rot_deg=max(cfg.bandwidth_rot_deg, self.rot_deg),
+                      likelihood_power=min(cfg.likelihood_power, power))
+        if power < cfg.likelihood_power and cfg.injection_evidence_frames == 0:
+            out = updated(out, injection_evidence_frames=EVIDENCE_FRAMES, augmented_needs_evidence=False,
+                          evidence_injection=EVIDENCE_INJECTION,
+                          belief_gate_m=max(EVIDENCE_GATE_MIN_M, EVIDENCE_GATE_ERRORS * self.median_error_m))
+        return out
 
     def summary(self) -> str:
         return (f"kernel {self.trans_m:.3f} m / {self.rot_deg:.1f} deg, errors correlated over "

@@ -666,7 +666,11 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
         # The measurement model the filter ran with: the settings', or fitted to the model's measured error.
         "measurement": {"bandwidth_trans_m": fcfg.bandwidth_trans_m, "bandwidth_rot_deg": fcfg.bandwidth_rot_deg,
                         "likelihood_power": fcfg.likelihood_power,
-                        "calibrated": noise is not None and cfg.use_measurement_noise},
+                        "calibrated": noise is not None and cfg.use_measurement_noise,
+                        # the evidence rule (0: off), which a weakened calibrated measurement turns on
+                        "injection_evidence_frames": fcfg.injection_evidence_frames,
+                        "augmented_needs_evidence": fcfg.augmented_needs_evidence,
+                        "belief_gate_m": fcfg.belief_gate_m},
         "particles": fcfg.n_particles,
         "samples_per_frame": cfg.n_samples,
         "seconds_per_frame": elapsed / n_done,

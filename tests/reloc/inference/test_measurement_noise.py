@@ -11,6 +11,7 @@ from reloc.cli import main
 from reloc.errors import InputError
 from reloc.inference.measurement_noise import MeasurementNoise, fit
 from reloc.models.checkpoint import load_checkpoint
+from reloc_io.settings import updated
 
 DEMO = "reloc/assets/demo_ceiling.pt"
 
@@ -57,6 +58,20 @@ def test_apply_widens_and_tempers_never_the_other_way():
     assert exact == cfg  # a model measured as exact leaves the filter as configured
     back = MeasurementNoise.from_dict(MeasurementNoise(0.2, 5.0, 3.0, 50, 2, 0.1).to_dict())
     assert back == MeasurementNoise(0.2, 5.0, 3.0, 50, 2, 0.1)
+
+
+def test_a_weakened_measurement_relocalizes_by_evidence_gated_by_the_models_error():
+    cfg = FilterConfig()
+    assert cfg.injection_evidence_frames == 0
+    near = MeasurementNoise(0.1, 5.0, 26.0, 100, 2, median_error_m=0.09).apply(cfg)
+    assert (near.injection_evidence_frames, near.augmented_needs_evidence) == (3, False)
+    assert near.belief_gate_m == 0.5 and near.evidence_injection == 0.5
+    far = MeasurementNoise(0.5, 5.6, 124.0, 250, 2, median_error_m=0.95).apply(cfg)
+    assert far.belief_gate_m == pytest.approx(1.9)  # nearer than twice the model's own error is no evidence
+    # A filter that configures the rule keeps its own; a measurement not weakened adds none.
+    own = MeasurementNoise(0.1, 5.0, 26.0, 100, 2, 0.09).apply(updated(cfg, injection_evidence_frames=5))
+    assert own.injection_evidence_frames == 5 and own.augmented_needs_evidence is True
+    assert MeasurementNoise(0.02, 0.5, 1.7, 300, 2, 0.02).apply(cfg).injection_evidence_frames == 0
 
 
 def test_bad_held_out_input():
