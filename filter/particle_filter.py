@@ -362,21 +362,18 @@ class ParticleFilter:
         R, t = _check_samples(R_M33, t_M3, "initialize", self.config)
         if len(R) == 0:
             raise FilterError("initialize: no valid sample (all rows empty or non-finite)")
-        N = self.config.n_particles
-        R_p, t_p = draw_from_samples(R, t, N, self.rng, *self._spread())
-        self._ps = ParticleSet(R_p, t_p, np.full(N, -math.log(N)))
-        self.w_slow = self.w_fast = None
-        self._last_estimate = None
-        self._place = PlaceTrack()
+        self._seed(*draw_from_samples(R, t, self.config.n_particles, self.rng, *self._spread()))
 
     def initialize_at(self, T_world_cam_44, covariance_66) -> None:
         """Seed N particles about a given pose (an initial pose from outside: an operator's estimate, another
         localizer's), drawn from a Gaussian with ``covariance_66`` in ROS's PoseWithCovariance order (x, y, z,
         rotation about world X, Y, Z; m^2, rad^2; ``proposal.gaussian_poses``). Forgets the belief, the
         Augmented-MCL averages and the evidence, as ``initialize`` does."""
-        N = self.config.n_particles
-        R_p, t_p = gaussian_poses(T_world_cam_44, covariance_66, N, self.rng)
-        self._ps = ParticleSet(R_p, t_p, np.full(N, -math.log(N)))
+        self._seed(*gaussian_poses(T_world_cam_44, covariance_66, self.config.n_particles, self.rng))
+
+    def _seed(self, R_N33: np.ndarray, t_N3: np.ndarray) -> None:
+        """Equal-weight particles at these poses, and nothing remembered of an earlier belief."""
+        self._ps = ParticleSet(R_N33, t_N3, np.full(len(R_N33), -math.log(len(R_N33))))
         self.w_slow = self.w_fast = None
         self._last_estimate = None
         self._place = PlaceTrack()

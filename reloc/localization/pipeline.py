@@ -547,10 +547,10 @@ def localize(seq: Sequence, samples: Callable[[int, Frame], tuple[np.ndarray, np
                 frame_events.append(f"kidnapped (found: the ground truth moved {jump[0]:.2f} m / {jump[1]:.0f} deg "
                                     "more than the odometry)")
             dt = float(frame.timestamp - stamps[prev]) if prev is not None else None
-            arrived = [g for g in given if g.timestamp <= frame.timestamp]
-            if arrived:
-                given = given[len(arrived):]
-                g = arrived[-1]  # the newest supersedes the others
+            g = None
+            while given and given[0].timestamp <= frame.timestamp:
+                g = given.pop(0)  # the newest of those that have arrived supersedes the others
+            if g is not None:
                 pf.initialize_at(g.T_world_cam, g.covariance_66)
                 seeded_at.append({"frame": i, "given_at_s": None if not np.isfinite(g.timestamp)
                                   else float(g.timestamp)})
