@@ -487,6 +487,9 @@ def test_initial_poses_are_read_at_their_stamps_and_moved_to_the_camera(tmp_path
     assert c[0, 0] == pytest.approx(0.25) and c[2, 2] == 0.0 and c[5, 5] == pytest.approx(yaw_var)
     assert [p["seconds"] for p in seq.info()["initial_poses"]] == [round(T0 - 0.5, 3), round(frame_time(3) + 0.001, 3)]
     assert McapSequence(tmp_path / "op.mcap", initial_pose_topic="").initial_poses == ()
+    from sequences.views import WithoutGroundTruth
+
+    assert WithoutGroundTruth(seq).initial_poses == seq.initial_poses  # an operator's input is not ground truth
 
 
 @pytest.mark.parametrize("frame_id, cov, field", [
