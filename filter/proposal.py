@@ -8,6 +8,8 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from sequences.geometry import negative_eigenvalue
+
 from .errors import FilterError
 from .se3 import se3_exp
 
@@ -41,9 +43,10 @@ def gaussian_poses(T_world_cam_44: np.ndarray, covariance_66: np.ndarray, n: int
         raise FilterError(f"gaussian_poses: T_world_cam_44: expected a finite (4, 4) pose, got shape {T.shape}")
     if C.shape != (6, 6) or not np.all(np.isfinite(C)):
         raise FilterError(f"gaussian_poses: covariance_66: expected a finite (6, 6) matrix, got shape {C.shape}")
+    bad = negative_eigenvalue(C)
+    if bad is not None:
+        raise FilterError(f"gaussian_poses: covariance_66 is not positive semi-definite (eigenvalue {bad:.3g})")
     lam, V = np.linalg.eigh(0.5 * (C + C.T))
-    if lam.min() < -1e-9 * max(1.0, float(lam.max())):
-        raise FilterError(f"gaussian_poses: covariance_66 is not positive semi-definite (eigenvalue {lam.min():.3g})")
     L = V * np.sqrt(np.clip(lam, 0.0, None))  # C = L @ L.T
     xi = rng.standard_normal((n, 6)) @ L.T
     R_phi, _ = se3_exp(np.concatenate([np.zeros((n, 3)), xi[:, 3:]], axis=1))  # rotation part only

@@ -110,3 +110,10 @@ def trajectory_length_m(poses_N44: np.ndarray) -> float:
     if len(poses_N44) < 2:
         return 0.0
     return float(np.linalg.norm(np.diff(poses_N44[:, :3, 3], axis=0), axis=1).sum())
+
+
+def negative_eigenvalue(C_NN: np.ndarray) -> float | None:
+    """The most negative eigenvalue of the symmetrised covariance ``C_NN`` where it is not positive semi-definite
+    beyond rounding (below -1e-9 of its largest), else None. One rule for every covariance read or drawn from."""
+    lam = np.linalg.eigvalsh(0.5 * (C_NN + C_NN.T))
+    return float(lam.min()) if lam.min() < -1e-9 * max(1.0, float(lam.max())) else None

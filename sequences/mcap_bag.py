@@ -105,7 +105,7 @@ from ._common import (
 )
 from .base import Frame, InitialPose, Intrinsics, Sequence, ground_truth_summary
 from .errors import FormatError, MissingDataError, SequenceError
-from .geometry import check_pose, check_quat, invert_T, make_T
+from .geometry import check_pose, check_quat, invert_T, make_T, negative_eigenvalue
 from .odometry import OdometryNoise, odometry_from_poses
 
 try:  # mcap decompresses zstd chunks with it (an optional dependency of mcap's)
@@ -1116,9 +1116,9 @@ class McapSequence(Sequence):
         if cov.shape != (36,) or not np.all(np.isfinite(cov)):
             raise FormatError(self.path, "expected 36 finite numbers", field=f"{field}.pose.covariance")
         cov = cov.reshape(6, 6)
-        lam = np.linalg.eigvalsh(0.5 * (cov + cov.T))
-        if lam.min() < -1e-9 * max(1.0, float(lam.max())):
-            raise FormatError(self.path, f"not positive semi-definite (eigenvalue {lam.min():.3g})",
+        bad = negative_eigenvalue(cov)
+        if bad is not None:
+            raise FormatError(self.path, f"not positive semi-definite (eigenvalue {bad:.3g})",
                               field=f"{field}.pose.covariance")
         return _header_ns(msg.header) or log_time, T, cov
 
